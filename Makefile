@@ -1,0 +1,67 @@
+# softbend: a newcomer's entry points. `make demo` and `make test` set everything up first.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+# Debian packages the project needs: the AVR toolchain, simavr for firmware-in-the-loop,
+# avrdude to flash a Nano, chromium to test the HTML report as a person would.
+APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config \
+                avrdude make gcc chromium
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: setup setup-system setup-python test test-fast lint demo bench firmware firmware-sim \
+        firmware-test flash clean
+
+setup: setup-system setup-python
+
+# Idempotent: apt-get runs (update, then install) only when a package is missing.
+setup-system:
+	@missing=""; for p in $(APT_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "setup: installing Debian packages:$$missing" >&2; \
+	  $(SUDO) apt-get update -qq && \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing >&2; \
+	fi
+
+# The venv is rebuilt only when pyproject.toml changes.
+setup-python: $(VENV)/.installed
+$(VENV)/.installed: pyproject.toml Makefile
+	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -e '.[dev,dask]'
+	@touch $@
+
+lint: setup-python
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: setup lint
+	$(VENV)/bin/pytest -q
+
+test-fast: setup
+	$(VENV)/bin/pytest -q -m "not slow"
+
+demo: setup
+	$(VENV)/bin/softbend demo
+
+bench: setup
+	$(VENV)/bin/softbend bench link
+	$(VENV)/bin/softbend bench sim
+	$(VENV)/bin/softbend bench vision
+
+firmware: setup-system
+	$(MAKE) -C firmware
+
+firmware-sim: setup-system
+	$(MAKE) -C firmware sim
+
+firmware-test: setup-system
+	$(MAKE) -C firmware test
+
+flash: setup-system
+	$(MAKE) -C firmware flash PORT=$(PORT)
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	-$(MAKE) -C firmware clean

@@ -1,0 +1,1 @@
+"""One module per `softbend` subcommand; each defines `register(subparsers)`."""

@@ -1,0 +1,1 @@
+"""softbend simulator: the reduced nonlinear FE model of the actuator. Knows nothing of the rig."""

@@ -1,0 +1,1 @@
+"""softbend vision: the bending angle from camera frames. Knows nothing of the rig."""

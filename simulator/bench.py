@@ -1,0 +1,170 @@
+"""`softbend bench sim`: how fast and how big the simulator is.
+
+Measures one design's full path (the paper's prototype, n = 8, 0-30 kPa in 5 kPa reports)
+twice (first call and repeat), its DOFs, Newton iterations, CPU time (CPU/wall above 1 means
+more than one core was busy), the peak Python heap of a third run (tracemalloc) and the
+process' peak RSS; then, unless --quick, the whole Figure 6 sweep (7 x 17 = 119 designs,
+5/15/30 kPa) with --workers processes. Goals of the issue: path <= 2 s on one core, sweep
+<= 2 min with 2 workers, peak memory <= 1 GB. The goals are reported, never asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import time
+import tracemalloc
+
+GOAL_PATH_S = 2.0
+GOAL_SWEEP_S = 120.0
+GOAL_PEAK_MB = 1024.0
+PATH_PRESSURES_KPA = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="only one design's path, no sweep")
+    parser.add_argument(
+        "--workers", type=int, default=2, metavar="N", help="worker processes of the sweep (2)"
+    )
+    parser.add_argument(
+        "--out", default=None, metavar="DIR", help="keep the sweep's files here (default: temp)"
+    )
+    parser.add_argument(
+        "--profile", action="store_true", help="add the top functions of one path (cProfile)"
+    )
+
+
+def _rss_MB(who=resource.RUSAGE_SELF) -> float:
+    return resource.getrusage(who).ru_maxrss / 1024.0  # kB on Linux
+
+
+def _timed(solve, params, pressures):
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = solve(params, pressures)
+    return res, time.perf_counter() - t0, time.process_time() - c0
+
+
+def bench_path(solve=None, params=None, profile=False) -> dict:
+    from simulator.sweep import real_solve
+
+    solve = solve or real_solve
+    params = dict(params or {"n": 8})
+    res, wall1, cpu1 = _timed(solve, params, PATH_PRESSURES_KPA)
+    _, wall2, cpu2 = _timed(solve, params, PATH_PRESSURES_KPA)
+    tracemalloc.start()
+    solve(params, PATH_PRESSURES_KPA)
+    _, heap_peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    pts = list(getattr(res, "points", []) or [])
+    out = {
+        "path_design": params,
+        "path_pressures_kPa": PATH_PRESSURES_KPA,
+        "path_wall_s": round(wall1, 3),
+        "path_wall_s_repeat": round(wall2, 3),
+        "path_cpu_s": round(cpu1, 3),
+        "path_cpu_over_wall": round(cpu1 / wall1, 2) if wall1 > 0 else None,
+        "path_cpu_s_repeat": round(cpu2, 3),
+        "path_solver_wall_s": getattr(res, "wall_s", None),
+        "dofs": getattr(res, "dofs", None),
+        "newton_iterations": getattr(res, "newton_iterations", None),
+        "path_converged": bool(getattr(res, "converged", False)),
+        "path_last_converged_kPa": getattr(res, "last_converged_kPa", None),
+        "path_reason": getattr(res, "reason", None),
+        "path_angle_deg_at_30kPa": next(
+            (round(p.angle_deg, 3) for p in pts if abs(p.pressure_kPa - 30.0) < 1e-9), None
+        ),
+        "path_heap_peak_MB": round(heap_peak / 2**20, 1),
+        "process_peak_rss_MB": round(_rss_MB(), 1),
+    }
+    if profile:
+        out["path_profile_top"] = _profile(solve, params)
+    return out
+
+
+def _profile(solve, params, top=10) -> list[dict]:
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    prof.enable()
+    solve(params, PATH_PRESSURES_KPA)
+    prof.disable()
+    stats = pstats.Stats(prof)
+    total = sum(v[2] for v in stats.stats.values()) or 1.0
+    rows = sorted(stats.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
+    return [
+        {
+            "function": f"{os.path.basename(file)}:{line}:{name}",
+            "tottime_s": round(v[2], 3),
+            "share": round(v[2] / total, 3),
+            "calls": v[1],
+        }
+        for (file, line, name), v in rows
+    ]
+
+
+def bench_sweep(workers=2, out_dir=None, solve=None) -> dict:
+    from simulator.sweep import (
+        FIG6_E_MPA,
+        FIG6_N,
+        FIG6_PRESSURES_KPA,
+        grid_params,
+        read_rows,
+        run_sweep,
+    )
+
+    with tempfile.TemporaryDirectory(prefix="softbend-bench-") as tmp:
+        out = out_dir or tmp
+        s = run_sweep(
+            grid_params(FIG6_N, FIG6_E_MPA),
+            FIG6_PRESSURES_KPA,
+            out,
+            workers=workers,
+            solve=solve,
+            fresh=True,
+            progress=sys.stderr.isatty(),
+        )
+        walls = sorted(
+            {(r["n"], r["E_MPa"]): float(r["wall_s"]) for r in read_rows(s.csv_path)}.values()
+        )
+    by_p = {e["pressure_kPa"]: e for e in s.optimum["pressures"]}
+    return {
+        "sweep_designs": s.designs_total,
+        "sweep_workers": workers,
+        "sweep_wall_s": round(s.wall_s, 2),
+        "sweep_design_wall_s_median": round(walls[len(walls) // 2], 3) if walls else None,
+        "sweep_design_wall_s_max": round(walls[-1], 3) if walls else None,
+        "sweep_worker_peak_rss_MB": round(_rss_MB(resource.RUSAGE_CHILDREN), 1),
+        "sweep_reached": {f"{p:g}kPa": e["designs_reached"] for p, e in by_p.items()},
+        "sweep_optimum": {
+            f"{p:g}kPa": (
+                {k: e["model"][k] for k in ("n", "E_MPa", "E_over_mu", "angle_deg")}
+                if e["model"]
+                else None
+            )
+            for p, e in by_p.items()
+        },
+        "sweep_out": str(out_dir) if out_dir else None,
+    }
+
+
+def run(args) -> dict:
+    result = {"benchmark": "sim", "cpu_count": os.cpu_count()}
+    result.update(bench_path(profile=getattr(args, "profile", False)))
+    if not getattr(args, "quick", False):
+        result.update(bench_sweep(workers=getattr(args, "workers", 2), out_dir=args.out))
+    peak = max(result["process_peak_rss_MB"], result.get("sweep_worker_peak_rss_MB") or 0.0)
+    result["peak_memory_MB"] = peak
+    result["goals"] = {
+        "path_s": {"goal": GOAL_PATH_S, "reached": result["path_wall_s_repeat"] <= GOAL_PATH_S},
+        "peak_MB": {"goal": GOAL_PEAK_MB, "reached": peak <= GOAL_PEAK_MB},
+    }
+    if "sweep_wall_s" in result:
+        result["goals"]["sweep_s"] = {
+            "goal": GOAL_SWEEP_S,
+            "reached": result["sweep_wall_s"] <= GOAL_SWEEP_S,
+        }
+    return result

@@ -1,0 +1,135 @@
+"""simulator.bench and simulator.reproduce against the stand-in solve, and against the real
+simulator on a tiny grid once it exists."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from _sweep_helpers import fake_angle, fake_solve
+
+from simulator import bench, reproduce
+from simulator import sweep as sw
+
+
+def fake_blocking(params, pressures):
+    return [(p, 0.05 * p) for p in pressures]
+
+
+def test_linear_fit():
+    fit = reproduce.linear_fit([0, 1, 2, 3], [1, 3, 5, 7])
+    assert fit["slope"] == pytest.approx(2.0) and fit["intercept"] == pytest.approx(1.0)
+    assert fit["r2"] == pytest.approx(1.0)
+    bent = reproduce.linear_fit([0, 1, 2, 3, 4], [0, 1, 4, 9, 16])
+    assert bent["r2"] < 0.97
+
+
+def test_reproduce_writes_document_and_small_figures(tmp_path):
+    md = tmp_path / "REPRODUCTION.md"
+    figs = tmp_path / "reproduction"
+    r = reproduce.reproduce(
+        md,
+        figs,
+        solve=fake_solve,
+        blocking=fake_blocking,
+        workers=1,
+        n_values=[7, 8, 9],
+        E_values=[5, 7, 9],
+        progress=False,
+    )
+    text = md.read_text()
+    for heading in ("Figure 6", "Figure 9", "Figure 8", "Figure 10", "disagree"):
+        assert heading in text
+    # the stand-in's 70A angle at 25 kPa, in the document and the numbers
+    a25 = fake_angle(8, 7.02, 25.0)
+    assert f"{a25:.1f} deg" in text
+    assert r["fig9"]["fit"]["r2"] == pytest.approx(1.0, abs=1e-9)
+    # E = 5 fails at 30 kPa in the stand-in, next to the optimum: said in the document
+    assert "next to a failed design" in text
+    assert "did not reach it" in text
+    # the model disagrees with the paper's 45.4 deg (stand-in: 45 deg at E = 7) within 10 %?
+    assert ("45.4" in text) and ("Where the model and the paper disagree" in text)
+    pngs = sorted(figs.rglob("*.png"))
+    names = {p.name for p in pngs}
+    assert {"fig9_angle_vs_pressure.png", "fig8_hardness.png", "fig10_blocking_force.png"} <= names
+    assert {"heatmap_5kPa.png", "heatmap_15kPa.png", "heatmap_30kPa.png"} <= names
+    for p in pngs:
+        assert 1000 < p.stat().st_size < 300_000
+    for p in pngs:  # every figure is linked from the document
+        assert p.relative_to(tmp_path).as_posix() in text
+    json.loads((figs / "results.json").read_text())
+
+
+def test_reproduce_reports_a_disagreement_and_a_failed_path(tmp_path):
+    def stiff(params, pressures):  # bends half as much, and 90A stops at 15 kPa
+        res = fake_solve(params, pressures)
+        for p in res.points:
+            p.angle_deg *= 0.5
+        if params["E_MPa"] > 15:
+            res.points = [p for p in res.points if p.pressure_kPa <= 15]
+            res.converged, res.last_converged_kPa, res.reason = False, 15.0, "limit point"
+        return res
+
+    md = tmp_path / "R.md"
+    reproduce.reproduce(
+        md,
+        tmp_path / "f",
+        solve=stiff,
+        blocking=False,
+        workers=1,
+        n_values=[8],
+        E_values=[7],
+        progress=False,
+    )
+    text = md.read_text()
+    assert "from the experiment's 34 deg" in text and "outside the paper's 10 %" in text
+    section = text.split("## Where the model and the paper disagree")[1]
+    assert "At 25 kPa (n = 8, 70A) the model bends" in section
+    assert "15 kPa |" in text  # 90A reached only 15 kPa
+
+
+def test_bench_with_stand_in(tmp_path):
+    path = bench.bench_path(solve=fake_solve, params={"n": 8, "E_MPa": 7.0}, profile=True)
+    assert path["dofs"] == 1234 and path["path_converged"] is True
+    assert path["path_angle_deg_at_30kPa"] == pytest.approx(fake_angle(8, 7.0, 30.0), rel=1e-3)
+    assert path["path_wall_s"] >= 0 and path["process_peak_rss_MB"] > 10
+    assert path["path_profile_top"] and "function" in path["path_profile_top"][0]
+    s = bench.bench_sweep(workers=2, out_dir=tmp_path, solve=fake_solve)
+    assert s["sweep_designs"] == 119
+    assert s["sweep_reached"]["30kPa"] == 119 - 7 * 2 - 17 + 2  # E < 6 and n = 12 fail at 30
+    assert s["sweep_optimum"]["30kPa"]["n"] == 8
+    assert (tmp_path / "sweep.csv").exists()
+
+
+def _core():
+    try:
+        from simulator import Design, solve_path  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_core = pytest.mark.skipif(not _core(), reason="simulator core (Design, solve_path) missing")
+
+
+@needs_core
+def test_real_solve_path_on_a_tiny_grid(tmp_path):
+    s = sw.run_sweep(
+        sw.grid_params([8], [7.02, 11.76]),
+        [5, 15],
+        tmp_path,
+        workers=2,
+        progress=False,
+        plots=False,
+    )
+    rows = sw.read_rows(s.csv_path)
+    assert len(rows) == 4
+    by = {(r["E_MPa"], r["pressure_kPa"]): r for r in rows}
+    soft, hard = by[("7.02", "15.0")], by[("11.76", "15.0")]
+    assert soft["converged"] == "true" and hard["converged"] == "true"
+    assert int(soft["dofs"]) > 100
+    a_soft, a_hard = float(soft["angle_deg"]), float(hard["angle_deg"])
+    assert 0 < a_hard < a_soft  # stiffer cells bend less (paper, Figure 8)
+    assert float(by[("7.02", "5.0")]["angle_deg"]) < a_soft  # more pressure, more bending
+    assert math.isfinite(float(soft["max_stretch"])) and float(soft["max_stretch"]) > 1.0

@@ -1,0 +1,72 @@
+/* softbend firmware: every pin, scale, limit and default in one place.
+ * rig/hardware.py mirrors the electrical constants; tests check they agree. */
+#ifndef SOFTBEND_CONFIG_H
+#define SOFTBEND_CONFIG_H
+
+#define FW_VERSION "0.1.0"
+#define PROTO_VERSION 1
+#define DEVICE_NAME "softbend"
+
+#define F_CPU_HZ 16000000UL
+#define UART_BAUD 115200UL
+
+/* Valve command: Timer1 fast PWM (mode 14, TOP = ICR1) on OC1A = PB1 = Arduino D9.
+ * 12-bit: TOP 4095 -> 16 MHz / 4096 = 3906 Hz. Counts 0..4096, duty = counts / 4096
+ * (0 disconnects OC1A and drives the pin low, so 0 is truly 0 V). */
+#define PWM_TOP 4095U
+#define PWM_COUNTS 4096U
+#define PWM_HZ (F_CPU_HZ / (PWM_TOP + 1UL))
+
+/* Analog front end of the command: PWM 0..5 V -> RC filter (2 x 10 kOhm / 1 uF, fc 16 Hz)
+ * -> non-inverting op-amp, gain 2 -> 0..10 V into the ITV2050 command input. */
+#define PWM_HIGH_MV 5000U
+#define CMD_GAIN 2U
+#define CMD_FULL_MV 10000U      /* command volts at duty 1 */
+#define VALVE_FULL_KPA 900U     /* ITV2050: 0-10 V command -> 0-900 kPa */
+
+/* Valve monitor output 1-5 V = 0-900 kPa on A0; optional analog force on A1.
+ * ADC: 10 bit, reference AVCC = 5000 mV. */
+#define ADC_REF_MV 5000U
+#define ADC_COUNTS 1024U
+#define MON_ZERO_MV 1000U
+#define MON_FULL_MV 5000U
+#define ADC_CH_MONITOR 0
+#define ADC_CH_FORCE 1
+
+/* Default calibration (see PROTOCOL.md): command counts = cz/10 + dkPa*cs/10000,
+ * monitor dkPa = (10*counts - mz)*1000/ms. */
+#define CAL_DEF_CZ 0L        /* tenths of a count at 0 kPa */
+#define CAL_DEF_CS 4551L     /* counts per 1000 kPa = 4096 / 0.9 */
+#define CAL_DEF_MZ 2048L     /* tenths of ADC counts at 0 kPa = 1 V of 5 V * 1024 * 10 */
+#define CAL_DEF_MS 910L      /* ADC counts per 1000 kPa = 4 V/900 kPa * 1024/5 V * 1000 */
+#define CAL_EEPROM_ADDR 0
+#define CAL_MAGIC 0x5B1EU
+
+/* Safety limits: the paper caps the chamber at 30 kPa. Caps are compile time; the host
+ * may only lower them. */
+#define LIMIT_MAX_DKPA_CAP 300   /* 30.0 kPa maximum command */
+#define LIMIT_TRIP_DKPA_CAP 360  /* 36.0 kPa overpressure trip on the monitor */
+#define OVERPRESSURE_SAMPLES 3   /* consecutive A0 samples above the trip */
+#define SLEW_DEF_CPS 1000U       /* command slew limit, counts per second (~220 kPa/s) */
+#define HOST_WD_DEF_MS 500U
+#define HOST_WD_MIN_MS 100U
+#define HOST_WD_MAX_MS 5000U
+#define STREAM_MAX_HZ 500U
+#define HW_WDT_MS 250            /* AVR hardware watchdog period */
+
+/* Buffers (powers of two). */
+#define RX_RING 128
+#define TX_RING 256
+#define LINE_MAX 63
+#define TELEMETRY_MAX_LEN 64     /* room a telemetry line needs in the TX ring */
+
+/* Real-time vent byte. */
+#define RT_VENT_BYTE '!'
+
+/* Reset-cause flags (MCUSR bits on the ATmega328P). */
+#define RST_POR 0x01
+#define RST_EXT 0x02
+#define RST_BOR 0x04
+#define RST_WDT 0x08
+
+#endif

@@ -1,0 +1,18 @@
+#include "crc16.h"
+
+uint16_t crc16_update(uint16_t crc, uint8_t byte)
+{
+    crc ^= (uint16_t)byte << 8;
+    for (uint8_t i = 0; i < 8; i++)
+        crc = (crc & 0x8000U) ? (uint16_t)((crc << 1) ^ 0x1021U) : (uint16_t)(crc << 1);
+    return crc;
+}
+
+uint16_t crc16(const void *data, uint16_t n)
+{
+    const uint8_t *p = (const uint8_t *)data;
+    uint16_t crc = CRC16_INIT;
+    while (n--)
+        crc = crc16_update(crc, *p++);
+    return crc;
+}

@@ -1,0 +1,37 @@
+"""Opening a serial port with one-line errors for the cases an operator meets."""
+
+from __future__ import annotations
+
+import errno
+import os
+
+from rig.devices import DeviceError
+
+
+def open_serial(port: str, baud: int = 9600, timeout: float = 0.2, what: str = "device"):
+    """Open `port` exclusively; raise DeviceError with a clear reason when that fails."""
+    import serial
+
+    if not port:
+        raise DeviceError(f"no serial port given for the {what}")
+    if not port.startswith(("socket://", "loop://", "rfc2217://")) and not os.path.exists(port):
+        raise DeviceError(
+            f"{what} port {port} does not exist (is it plugged in? "
+            "look at /dev/ttyUSB* and /dev/ttyACM*)"
+        )
+    try:
+        return serial.serial_for_url(port, baudrate=baud, timeout=timeout, exclusive=True)
+    except serial.SerialException as exc:
+        text = str(exc)
+        err = getattr(exc, "errno", None)
+        if err in (errno.EBUSY, errno.EAGAIN) or "lock" in text.lower() or "busy" in text.lower():
+            raise DeviceError(
+                f"{what} port {port} is busy (another program has it open; close it first)"
+            ) from None
+        if err == errno.EACCES or "permission" in text.lower():
+            raise DeviceError(
+                f"no permission to open the {what} port {port} (add yourself to the dialout group)"
+            ) from None
+        if err == errno.ENOENT:
+            raise DeviceError(f"{what} port {port} does not exist") from None
+        raise DeviceError(f"cannot open the {what} port {port}: {text}") from None

@@ -1,0 +1,360 @@
+"""Plans are data: what a run does, loadable from TOML and from CLI flags.
+
+    kind = "ramp"                      # or "block", "valve-calibration"
+    start_kPa = 0.0
+    peak_kPa = 25.0
+    step_kPa = 2.5                     # staircase steps (or `setpoints_kPa = [...]`)
+    profile = "staircase"              # or "linear" (rate_kPa_per_s between the steps)
+    down = true                        # come back down after the peak
+    cycles = 1
+    dwell_s = 1.0                      # minimum hold per step
+    frames = true                      # take a frame at each settled step
+    outer_loop = true                  # correct the valve command from the calibrator
+    limit_kPa = 30.0                   # host safety limit (never above 30 unless allowed)
+    [settle]                           # settled when all hold, or at max_wait_s (unsettled)
+    tolerance_kPa = 0.5                # calibrator mean within this of the setpoint
+    window_s = 0.3                     # ... over this window
+    angle_change_deg = 0.5             # two successive frames' angles differ less
+    max_wait_s = 8.0
+
+Plans validate themselves (`validate()` raises BadInput in one line) and estimate their
+time (`estimate()`), which `--dry-run` prints.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from rig.errors import BadInput
+
+HOST_LIMIT_KPA = 30.0  # the paper's rupture limit; the firmware enforces its own as well
+
+
+@dataclass
+class Settle:
+    tolerance_kPa: float = 0.5
+    window_s: float = 0.3
+    angle_change_deg: float = 0.5
+    max_wait_s: float = 8.0
+    track_limit_kPa: float = 5.0  # still this far off at max_wait_s: the valve is not tracking
+
+
+@dataclass
+class Step:
+    index: int
+    cycle: int
+    direction: str  # "up" | "down"
+    setpoint_kPa: float
+
+
+@dataclass
+class Plan:
+    kind: str = "ramp"
+    start_kPa: float = 0.0
+    peak_kPa: float = 25.0
+    step_kPa: float = 2.5
+    setpoints_kPa: list[float] | None = None
+    profile: str = "staircase"
+    rate_kPa_per_s: float = 0.5
+    down: bool = True
+    cycles: int = 1
+    dwell_s: float = 1.0
+    frames: bool = True
+    angle: bool = True  # measure the angle with vision (settle on it)
+    outer_loop: bool = True
+    write_calibration: bool = False  # valve-calibration: store the table in the EEPROM
+    limit_kPa: float = HOST_LIMIT_KPA
+    allow_above_30: bool = False
+    force_limit_N: float = 10.0
+    sample_hz: float = 20.0
+    stale_s: float = 1.0  # calibrator data older than this ends the run
+    silent_s: float = 1.0  # a device silent this long ends the run
+    settle: Settle = field(default_factory=Settle)
+
+    # -- construction ---------------------------------------------------------------------
+    @classmethod
+    def defaults(cls, kind: str) -> Plan:
+        if kind == "ramp":
+            return cls(kind="ramp")
+        if kind == "block":
+            return cls(kind="block", down=False, frames=False, angle=False)
+        if kind == "valve-calibration":
+            return cls(
+                kind="valve-calibration",
+                start_kPa=0.0,
+                peak_kPa=30.0,
+                step_kPa=2.5,
+                down=True,
+                frames=False,
+                angle=False,
+                outer_loop=False,
+                dwell_s=1.5,
+                write_calibration=True,
+            )
+        raise BadInput(f"unknown plan kind {kind!r} (ramp, block, valve-calibration)")
+
+    @classmethod
+    def from_dict(cls, d: dict, kind: str | None = None) -> Plan:
+        d = dict(d)
+        kind = d.pop("kind", None) or kind or "ramp"
+        plan = cls.defaults(kind)
+        plan.apply(d)
+        return plan
+
+    @classmethod
+    def from_toml(cls, path: str | Path, kind: str | None = None) -> Plan:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise BadInput(f"plan file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise BadInput(f"plan file {path} is not valid TOML: {exc}") from None
+        if "plan" in data and isinstance(data["plan"], dict):
+            data = data["plan"]
+        return cls.from_dict(data, kind)
+
+    def apply(self, d: dict) -> Plan:
+        """Override fields from a dict (TOML table or CLI flags); None values are skipped."""
+        names = {f.name for f in fields(self)}
+        for key, value in d.items():
+            if value is None:
+                continue
+            if key == "settle":
+                if not isinstance(value, dict):
+                    raise BadInput("plan: settle must be a table")
+                snames = {f.name for f in fields(Settle)}
+                for sk, sv in value.items():
+                    if sk not in snames:
+                        raise BadInput(f"plan: unknown settle setting {sk!r}")
+                    if sv is not None:
+                        setattr(self.settle, sk, float(sv))
+                continue
+            if key not in names:
+                raise BadInput(f"plan: unknown setting {key!r}")
+            setattr(self, key, value)
+        return self
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["steps_kPa"] = [s.setpoint_kPa for s in self.steps()]
+        return d
+
+    # -- meaning --------------------------------------------------------------------------
+    def levels(self) -> list[float]:
+        if self.setpoints_kPa:
+            up = [float(v) for v in self.setpoints_kPa]
+        else:
+            if self.step_kPa <= 0:
+                raise BadInput("plan: step_kPa must be positive")
+            n = int(math.floor((self.peak_kPa - self.start_kPa) / self.step_kPa + 1e-9))
+            up = [round(self.start_kPa + i * self.step_kPa, 6) for i in range(n + 1)]
+            if up[-1] < self.peak_kPa - 1e-9:
+                up.append(self.peak_kPa)
+        return up
+
+    def steps(self) -> list[Step]:
+        up = self.levels()
+        out: list[Step] = []
+        for cycle in range(self.cycles):
+            for v in up:
+                out.append(Step(len(out), cycle, "up", v))
+            if self.down:
+                for v in reversed(up[:-1]):
+                    out.append(Step(len(out), cycle, "down", v))
+        return out
+
+    def validate(self) -> Plan:
+        if self.kind not in ("ramp", "block", "valve-calibration"):
+            raise BadInput(f"plan: unknown kind {self.kind!r}")
+        if self.profile not in ("staircase", "linear"):
+            raise BadInput(f"plan: profile must be staircase or linear, not {self.profile!r}")
+        if self.limit_kPa > HOST_LIMIT_KPA and not self.allow_above_30:
+            raise BadInput(
+                f"plan: host limit {self.limit_kPa:g} kPa is above the {HOST_LIMIT_KPA:g} kPa "
+                "rupture limit (set allow_above_30 to mean it)"
+            )
+        if self.cycles < 1:
+            raise BadInput("plan: cycles must be at least 1")
+        if self.dwell_s < 0 or self.settle.max_wait_s <= 0:
+            raise BadInput("plan: dwell_s must be >= 0 and settle.max_wait_s > 0")
+        if self.profile == "linear" and self.rate_kPa_per_s <= 0:
+            raise BadInput("plan: rate_kPa_per_s must be positive")
+        if self.sample_hz <= 0 or self.sample_hz > 200:
+            raise BadInput("plan: sample_hz must be in (0, 200]")
+        for v in self.levels():
+            if v < 0:
+                raise BadInput(f"plan: setpoint {v:g} kPa is negative")
+            if v > self.limit_kPa:
+                raise BadInput(
+                    f"plan: setpoint {v:g} kPa is above the host limit of {self.limit_kPa:g} kPa"
+                )
+        return self
+
+    def estimate(self, valve_lag_s: float = 0.5, frame_s: float = 0.3) -> dict:
+        """Expected and worst-case duration (s): the operator's --dry-run figure."""
+        steps = self.steps()
+        frames = 2 if (self.frames and self.angle) else (1 if self.frames else 0)
+        per_step = max(self.dwell_s, 4 * valve_lag_s + self.settle.window_s) + frames * frame_s
+        travel = 0.0
+        if self.profile == "linear":
+            for a, b in zip(steps, steps[1:]):
+                travel += abs(b.setpoint_kPa - a.setpoint_kPa) / self.rate_kPa_per_s
+        expected = len(steps) * per_step + travel + 2.0  # + arming and venting
+        worst = len(steps) * (max(self.dwell_s, self.settle.max_wait_s) + frames * frame_s)
+        return {
+            "steps": len(steps),
+            "expected_s": round(expected, 1),
+            "worst_case_s": round(worst + travel + 2.0, 1),
+        }
+
+    def describe(self) -> str:
+        steps = self.steps()
+        lv = ", ".join(f"{s.setpoint_kPa:g}" for s in steps)
+        est = self.estimate()
+        lines = [
+            f"plan: {self.kind}, {len(steps)} steps ({self.profile}), {self.cycles} cycle(s)",
+            f"  setpoints kPa: {lv}",
+            f"  dwell {self.dwell_s:g} s; settle within {self.settle.tolerance_kPa:g} kPa over "
+            f"{self.settle.window_s:g} s"
+            + (f", angle change < {self.settle.angle_change_deg:g} deg" if self.angle else "")
+            + f", at most {self.settle.max_wait_s:g} s",
+            f"  frames: {'yes' if self.frames else 'no'}; outer loop: "
+            f"{'on' if self.outer_loop else 'off'}; host limit {self.limit_kPa:g} kPa"
+            + (f"; force limit {self.force_limit_N:g} N" if self.kind == "block" else ""),
+            f"  estimated time: {est['expected_s']:.0f} s (worst case {est['worst_case_s']:.0f} s)",
+        ]
+        return "\n".join(lines)
+
+
+def add_plan_arguments(p, kind: str) -> None:
+    """CLI flags that override a plan's fields (shared by ramp and block)."""
+    from rig.units import list_arg, quantity_arg
+
+    g = p.add_argument_group("plan")
+    g.add_argument("--plan", metavar="TOML", help="load the plan from a TOML file first")
+    g.add_argument(
+        "--peak",
+        type=quantity_arg("pressure", "kPa", minimum=0),
+        dest="peak_kPa",
+        metavar="KPA",
+        help="highest setpoint (kPa; default 25)",
+    )
+    g.add_argument(
+        "--start",
+        type=quantity_arg("pressure", "kPa", minimum=0),
+        dest="start_kPa",
+        metavar="KPA",
+        help="first setpoint (kPa; default 0)",
+    )
+    g.add_argument(
+        "--step",
+        type=quantity_arg("pressure", "kPa", minimum=0),
+        dest="step_kPa",
+        metavar="KPA",
+        help="staircase step (kPa; default 2.5)",
+    )
+    g.add_argument(
+        "--setpoints",
+        type=list_arg("pressure", "kPa", minimum=0),
+        dest="setpoints_kPa",
+        metavar="LIST",
+        help="explicit setpoints, e.g. 0,5,10",
+    )
+    g.add_argument("--profile", choices=["staircase", "linear"])
+    g.add_argument(
+        "--rate",
+        type=quantity_arg("rate", "kPa/s"),
+        dest="rate_kPa_per_s",
+        metavar="KPA_S",
+        help="linear profile rate (kPa/s)",
+    )
+    g.add_argument("--cycles", type=int)
+    g.add_argument(
+        "--dwell",
+        type=quantity_arg("time", "s", minimum=0),
+        dest="dwell_s",
+        metavar="S",
+        help="minimum hold per step (s)",
+    )
+    g.add_argument(
+        "--max-wait",
+        type=quantity_arg("time", "s", minimum=0),
+        dest="max_wait_s",
+        metavar="S",
+        help="settle: longest wait per step (s)",
+    )
+    g.add_argument(
+        "--tolerance",
+        type=quantity_arg("pressure", "kPa", minimum=0),
+        dest="tolerance_kPa",
+        metavar="KPA",
+        help="settle: pressure tolerance (kPa)",
+    )
+    g.add_argument(
+        "--limit",
+        type=quantity_arg("pressure", "kPa", minimum=0),
+        dest="limit_kPa",
+        metavar="KPA",
+        help="host pressure limit (kPa; default 30)",
+    )
+    g.add_argument(
+        "--down",
+        dest="down",
+        action="store_true",
+        default=None,
+        help="come back down after the peak",
+    )
+    g.add_argument("--no-down", dest="down", action="store_false")
+    g.add_argument(
+        "--outer-loop",
+        dest="outer_loop",
+        action="store_true",
+        default=None,
+        help="correct the valve command from the calibrator (default on)",
+    )
+    g.add_argument("--no-outer-loop", dest="outer_loop", action="store_false")
+    if kind == "block":
+        g.add_argument(
+            "--force-limit",
+            type=quantity_arg("force", "N", minimum=0),
+            dest="force_limit_N",
+            metavar="N",
+            help="end the run above this force",
+        )
+    else:
+        g.add_argument("--no-frames", dest="frames", action="store_false", default=None)
+
+
+def plan_from_args(args, kind: str) -> Plan:
+    plan = Plan.from_toml(args.plan, kind) if getattr(args, "plan", None) else Plan.defaults(kind)
+    if plan.kind != kind:
+        raise BadInput(f"plan file {args.plan} is a {plan.kind} plan, not a {kind} plan")
+    keys = [
+        "peak_kPa",
+        "start_kPa",
+        "step_kPa",
+        "setpoints_kPa",
+        "profile",
+        "rate_kPa_per_s",
+        "cycles",
+        "dwell_s",
+        "limit_kPa",
+        "down",
+        "outer_loop",
+        "force_limit_N",
+        "frames",
+    ]
+    plan.apply({k: getattr(args, k, None) for k in keys})
+    plan.apply(
+        {
+            "settle": {
+                "max_wait_s": getattr(args, "max_wait_s", None),
+                "tolerance_kPa": getattr(args, "tolerance_kPa", None),
+            }
+        }
+    )
+    return plan.validate()

@@ -1,0 +1,525 @@
+"""The runner executes a plan on a rig and owns safety.
+
+    result = run_plan(rig, plan, out_dir, progress=True)
+    result.path, result.status ("complete" | "aborted"), result.reason
+
+A rig is anything with: valve (Valve API), calibrator (PressureCalibrator API or None),
+force (latest()/age_s() or None), camera (grab() or None), angle_fn (image -> (ok, angle,
+info) or None), firmware (dict), calibration (dict), describe().
+
+Safety, checked at every sample (plan.sample_hz): the host limit (plan.limit_kPa, default
+30 kPa) on the calibrator and the valve monitor; a firmware FAULT; a valve link or force
+sensor silent for plan.silent_s; calibrator data older than plan.stale_s; a force above
+plan.force_limit_N; a valve that does not reach its setpoint within the settle time. Each,
+and Ctrl-C or any exception, ends the run: the valve is vented (and the venting logged
+for a moment), the reason goes into the manifest, the files are flushed.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+from rig.plans import Plan, Step
+from rig.runs import RunWriter
+
+OVERPRESSURE_MARGIN_KPA = 2.0  # a reading this far above the host limit ends the run
+HEARTBEAT_S = 0.15  # the firmware's host-silence watchdog defaults to 500 ms
+
+
+class Abort(Exception):
+    """End the run vented; the message is the manifest's reason."""
+
+
+@dataclass
+class RunResult:
+    path: object
+    status: str
+    reason: str | None
+    steps: list = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+
+
+def _fmt(v, spec=".2f", empty="  -  "):
+    return empty if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+class Runner:
+    def __init__(
+        self,
+        rig,
+        plan: Plan,
+        out_dir,
+        *,
+        design: dict | None = None,
+        progress: bool = True,
+        stream=None,
+        on_step=None,
+        log=None,
+    ):
+        self.rig = rig
+        self.plan = plan.validate()
+        self.out_dir = out_dir
+        self.design = design
+        self.progress = progress
+        self.stream = stream or sys.stderr
+        self.on_step = on_step  # callback(step, runner) before each step (tests, fault timing)
+        self.log = log
+        self.writer: RunWriter | None = None
+        self.setpoint_kPa = 0.0
+        self.command_kPa = 0.0
+        self.correction_kPa = 0.0
+        self.step: Step | None = None
+        self._last_cmd_sent = -1.0
+        self._last_cmd_t = 0.0
+        self._hist: deque = deque(maxlen=4000)  # (t, monitor, calibrator, force)
+        self._last_angle: float | None = None
+        self._bar = None
+        self._last_status = 0.0
+        self._armed = False
+        self.rows: list[dict] = []
+        self.vented = False
+        self.cal_points: list[tuple] = []
+
+    # -- helpers ----------------------------------------------------------------------------
+    def event(self, level: str, msg: str) -> None:
+        if self.writer:
+            self.writer.event(level, msg)
+        if self.log:
+            self.log(level, msg)
+
+    @property
+    def valve_min_kPa(self) -> float:
+        return float(getattr(self.rig.valve, "min_kPa", 5.0))
+
+    def _send_command(self, kPa: float, force: bool = False) -> None:
+        kPa = max(0.0, min(kPa, self.plan.limit_kPa - 0.1))
+        kPa = round(kPa, 1)  # the firmware takes tenths of a kPa
+        now = time.monotonic()
+        if force or abs(kPa - self._last_cmd_sent) >= 0.05:
+            self.rig.valve.set_pressure_kPa(kPa)
+            self._last_cmd_sent = kPa
+            self._last_cmd_t = now
+        elif now - self._last_cmd_t >= HEARTBEAT_S:
+            self.rig.valve.heartbeat()
+            self._last_cmd_t = now
+        self.command_kPa = kPa
+
+    def _calibrator_kPa(self) -> float | None:
+        cal = self.rig.calibrator
+        if cal is None:
+            return None
+        r = cal.latest()
+        return None if r is None else r.pressure_kPa
+
+    def _force(self) -> float | None:
+        f = self.rig.force
+        if f is None:
+            return None
+        r = f.latest()
+        return None if r is None else r[1]
+
+    # -- one sample: read, log, check safety, correct -------------------------------------
+    def tick(self, dt: float, safety: bool = True) -> None:
+        rig, plan, w = self.rig, self.plan, self.writer
+        st = rig.valve.latest()
+        cal = self._calibrator_kPa()
+        force = self._force()
+        now = time.monotonic()
+        mon = st.monitor_kPa if st else None
+        self._hist.append((now, mon, cal, force))
+        w.sample(
+            step=self.step.index if self.step else None,
+            setpoint_kPa=self.setpoint_kPa,
+            command_counts=st.command_counts if st else None,
+            valve_monitor_kPa=mon,
+            calibrator_kPa=cal,
+            force_N=force,
+            state=st.state if st else None,
+            faults="|".join(st.faults) if st and st.faults else "",
+        )
+        self._status(cal, mon, force, st)
+        if not safety:
+            return
+        self.check_safety(st, cal, mon, force)
+        # the outer loop: integrate the calibrator's error into the valve command
+        corr_on = (
+            plan.outer_loop
+            and cal is not None
+            and self.setpoint_kPa >= self.valve_min_kPa
+            and rig.calibrator.age_s() < 0.5
+        )
+        if corr_on:
+            err = self.setpoint_kPa - cal
+            self.correction_kPa += 1.2 * err * dt
+            self.correction_kPa = max(-10.0, min(10.0, self.correction_kPa))
+        cmd = self.setpoint_kPa + (self.correction_kPa if plan.outer_loop else 0.0)
+        if self.setpoint_kPa < self.valve_min_kPa:
+            cmd = self.setpoint_kPa
+        else:
+            cmd = max(cmd, self.valve_min_kPa)  # below it the valve would exhaust
+        self._send_command(cmd)
+
+    def check_safety(self, st, cal, mon, force) -> None:
+        plan, rig = self.plan, self.rig
+        valve = rig.valve
+        if getattr(valve, "error", None):
+            raise Abort(f"valve link lost: {valve.error}")
+        age = valve.age_s()
+        if age > plan.silent_s:
+            raise Abort(f"device silent: valve link sent no telemetry for {age:.1f} s")
+        if st is not None and (st.faults or st.state.upper().startswith("F")):
+            raise Abort(f"firmware fault: state {st.state}, faults {'|'.join(st.faults) or '?'}")
+        if rig.calibrator is not None:
+            if getattr(rig.calibrator, "error", None):
+                raise Abort(f"device silent: {rig.calibrator.error}")
+            cage = rig.calibrator.age_s()
+            if cage > plan.stale_s:
+                bad = rig.calibrator.stats.lines_bad
+                raise Abort(
+                    f"stale calibrator: no valid reading for {cage:.1f} s ({bad} unparsable lines)"
+                )
+        limit = plan.limit_kPa + OVERPRESSURE_MARGIN_KPA
+        if cal is not None and cal > limit:
+            raise Abort(
+                f"overpressure: calibrator reads {cal:.2f} kPa, host limit {plan.limit_kPa:g} kPa"
+            )
+        if mon is not None and mon > limit + 3.0:
+            raise Abort(
+                f"overpressure: valve monitor reads {mon:.2f} kPa, host limit "
+                f"{plan.limit_kPa:g} kPa"
+            )
+        fs = rig.force
+        if fs is not None:
+            if getattr(fs, "error", None):
+                raise Abort(f"device silent: {fs.error}")
+            fage = fs.age_s()
+            if fage > plan.silent_s:
+                raise Abort(f"device silent: force sensor sent nothing for {fage:.1f} s")
+            if force is not None and abs(force) > plan.force_limit_N:
+                raise Abort(f"force over range: {force:.2f} N, limit {plan.force_limit_N:g} N")
+
+    def _status(self, cal, mon, force, st) -> None:
+        if not self._bar:
+            return
+        now = time.monotonic()
+        if now - self._last_status < 0.25:
+            return
+        self._last_status = now
+        s = self.step
+        text = (
+            f"set {self.setpoint_kPa:5.2f}  P {_fmt(cal, '5.2f')} kPa  mon {_fmt(mon, '5.2f')}"
+            f"  angle {_fmt(self._last_angle, '5.1f')} deg  F {_fmt(force, '5.2f')} N"
+            f"  {st.state if st else '?'}" + (f"  {s.direction}" if s else "")
+        )
+        self._bar.set_postfix_str(text, refresh=True)
+
+    def wait(self, seconds: float, until=None) -> bool:
+        """Tick for `seconds` (or until `until()` is true); True if `until` ended it."""
+        period = 1.0 / self.plan.sample_hz
+        end = time.monotonic() + seconds
+        last = time.monotonic()
+        while True:
+            now = time.monotonic()
+            self.tick(now - last)
+            last = now
+            if until is not None and until():
+                return True
+            if now >= end:
+                return False
+            time.sleep(max(0.0, min(period - (time.monotonic() - now), end - now)))
+
+    def _window(self, seconds: float, idx: int) -> list[float]:
+        cut = time.monotonic() - seconds
+        return [h[idx] for h in self._hist if h[0] >= cut and h[idx] is not None]
+
+    # -- frames and angle ---------------------------------------------------------------------
+    def grab(self):
+        """One frame and its angle: (angle_deg|None, ok|None, frame, t_s)."""
+        frame = self.rig.camera.grab()
+        t_s = self.writer.elapsed_s()
+        angle, ok = None, None
+        if self.plan.angle and self.rig.angle_fn is not None:
+            ok, angle, info = self.rig.angle_fn(frame.image)
+            if not ok:
+                self.event(
+                    "WARNING", f"step {self.step.index}: angle not measured ({info.get('error')})"
+                )
+        return angle, ok, frame, t_s
+
+    def save_frame(self, frame, t_s) -> str:
+        import cv2
+
+        path = self.writer.frame_path(self.step.index, t_s)
+        if not cv2.imwrite(str(path), frame.image):
+            raise Abort(f"cannot write frame {path}")
+        return self.writer.relative(path)
+
+    # -- one step ------------------------------------------------------------------------------
+    def run_step(self, step: Step, prev_kPa: float) -> dict:
+        plan = self.plan
+        sp = step.setpoint_kPa
+        self.step = step
+        t_start = self.writer.elapsed_s()
+        if plan.profile == "linear" and sp != prev_kPa:
+            travel = abs(sp - prev_kPa) / plan.rate_kPa_per_s
+            t0 = time.monotonic()
+            period = 1.0 / plan.sample_hz
+            while (el := time.monotonic() - t0) < travel:
+                self.setpoint_kPa = prev_kPa + (sp - prev_kPa) * el / travel
+                self.wait(period)
+        self.setpoint_kPa = sp
+        reachable = sp >= self.valve_min_kPa or sp == 0.0
+        t_step = time.monotonic()
+        s = plan.settle
+
+        def pressure_ok() -> bool:
+            if time.monotonic() - t_step < max(plan.dwell_s, s.window_s):
+                return False
+            if not reachable:
+                return True  # below the valve's minimum: just dwell (logged unsettled)
+            vals = self._window(s.window_s, 2) or self._window(s.window_s, 1)
+            if len(vals) < 2:
+                return False
+            return abs(statistics.fmean(vals) - sp) <= s.tolerance_kPa
+
+        settled = self.wait(s.max_wait_s, until=pressure_ok)
+        if reachable and not settled:
+            vals = self._window(s.window_s, 2) or self._window(s.window_s, 1)
+            got = statistics.fmean(vals) if vals else float("nan")
+            if not vals or abs(got - sp) > s.track_limit_kPa:
+                raise Abort(
+                    f"valve not tracking: setpoint {sp:g} kPa, chamber {got:.2f} kPa "
+                    f"after {s.max_wait_s:g} s (stuck valve or leak?)"
+                )
+            self.event(
+                "WARNING", f"step {step.index}: not settled at {sp:g} kPa (chamber {got:.2f} kPa)"
+            )
+        if not reachable:
+            settled = False
+            self.event(
+                "INFO",
+                f"step {step.index}: {sp:g} kPa is below the valve's "
+                f"{self.valve_min_kPa:g} kPa minimum; dwell only",
+            )
+        angle = ok = frame = None
+        if self.rig.camera is not None and (plan.frames or plan.angle):
+            angle, ok, fr, t_fr = self.grab()
+            if plan.angle and self.rig.angle_fn is not None:
+                # settled in angle: two successive frames agree (bounded by max_wait)
+                t_a = time.monotonic()
+                while True:
+                    self.wait(0.15)
+                    a2, ok2, fr, t_fr = self.grab()
+                    stable = (
+                        angle is not None
+                        and a2 is not None
+                        and abs(a2 - angle) < s.angle_change_deg
+                    )
+                    angle, ok = a2, ok2
+                    if stable or time.monotonic() - t_a > s.max_wait_s:
+                        settled = settled and stable
+                        break
+            if plan.frames:
+                frame = self.save_frame(fr, t_fr)
+        self._last_angle = angle if angle is not None else self._last_angle
+        cal_vals = self._window(s.window_s, 2)
+        mon_vals = self._window(s.window_s, 1)
+        f_vals = self._window(s.window_s, 3)
+        row = {
+            "step": step.index,
+            "cycle": step.cycle,
+            "direction": step.direction,
+            "setpoint_kPa": sp,
+            "valve_monitor_kPa": statistics.fmean(mon_vals) if mon_vals else None,
+            "calibrator_kPa": statistics.fmean(cal_vals) if cal_vals else None,
+            "calibrator_std_kPa": statistics.pstdev(cal_vals) if len(cal_vals) > 1 else None,
+            "angle_deg": angle,
+            "angle_ok": ok,
+            "force_N": statistics.fmean(f_vals) if f_vals else None,
+            "settled": bool(settled),
+            "t_start_s": round(t_start, 3),
+            "t_end_s": round(self.writer.elapsed_s(), 3),
+            "frame": frame,
+        }
+        st = self.rig.valve.latest()
+        row["_command_counts"] = st.command_counts if st else None
+        row["_monitor_counts"] = getattr(st, "monitor_counts", None) if st else None
+        self.writer.step(row)
+        self.rows.append(row)
+        return row
+
+    # -- the run ---------------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        rig, plan = self.rig, self.plan
+        steps = plan.steps()
+        self.writer = w = RunWriter(
+            self.out_dir,
+            plan.kind,
+            plan=plan.to_dict(),
+            rig=rig.describe(),
+            firmware=dict(getattr(rig, "firmware", {}) or {}),
+            calibration=dict(getattr(rig, "calibration", {}) or {}),
+            design=self.design or {},
+        )
+        if self.progress:
+            from tqdm import tqdm
+
+            self._bar = tqdm(
+                total=len(steps),
+                desc=plan.kind,
+                unit="step",
+                file=self.stream,
+                dynamic_ncols=True,
+                leave=True,
+            )
+        status, reason, interrupted = "complete", None, False
+        try:
+            rig.valve.arm()
+            self._armed = True
+            self.event("INFO", f"armed; {len(steps)} steps; host limit {plan.limit_kPa:g} kPa")
+            prev = 0.0
+            for step in steps:
+                if self.on_step:
+                    self.on_step(step, self)
+                self.run_step(step, prev)
+                prev = step.setpoint_kPa
+                if self._bar:
+                    self._bar.update(1)
+            if plan.kind == "valve-calibration":
+                self.finish_calibration()
+        except Abort as exc:
+            status, reason = "aborted", str(exc)
+        except KeyboardInterrupt:
+            status, reason, interrupted = "aborted", "interrupted by the operator (Ctrl-C)", True
+        except Exception as exc:
+            status, reason = "aborted", f"exception: {type(exc).__name__}: {exc}"
+        finally:
+            if self._bar:
+                self._bar.close()
+                self._bar = None
+            self.shutdown(status, reason)
+        if interrupted:
+            raise KeyboardInterrupt
+        return RunResult(w.path, status, reason, self.rows, self.summary())
+
+    def shutdown(self, status: str, reason: str | None) -> None:
+        """Vent, log the venting for a moment, disarm, write the manifest."""
+        w = self.writer
+        self.setpoint_kPa = 0.0
+        self.step = None
+        if status == "aborted":
+            self.event("ERROR", f"ending the run: {reason}")
+        try:
+            self.rig.valve.vent()
+            self.vented = True
+        except Exception as exc:
+            self.event("ERROR", f"vent failed: {type(exc).__name__}: {exc}")
+            self.vented = False
+        # keep logging while the chamber empties (at most 1 s), never re-commanding
+        t_end = time.monotonic() + 1.0
+        try:
+            while time.monotonic() < t_end:
+                self.tick(0.0, safety=False)
+                cal = self._calibrator_kPa()
+                if cal is not None and cal < 0.5:
+                    break
+                time.sleep(1.0 / self.plan.sample_hz)
+        except Exception:
+            pass
+        try:
+            self.rig.valve.disarm()
+        except Exception:
+            pass
+        st = None
+        try:
+            st = self.rig.valve.latest()
+        except Exception:
+            pass
+        w.update(
+            vented=self.vented,
+            summary=self.summary(),
+            final={
+                "calibrator_kPa": self._calibrator_kPa(),
+                "valve_state": st.state if st else None,
+                "command_counts": st.command_counts if st else None,
+            },
+        )
+        w.finish(status, reason)
+
+    def summary(self) -> dict:
+        rows = [r for r in self.rows if r.get("calibrator_kPa") is not None]
+        track = [
+            abs(r["calibrator_kPa"] - r["setpoint_kPa"])
+            for r in rows
+            if r["setpoint_kPa"] >= self.valve_min_kPa
+        ]
+        out = {"steps_done": len(self.rows), "steps_planned": len(self.plan.steps())}
+        if track:
+            out["tracking_error_max_kPa"] = round(max(track), 3)
+            out["tracking_error_mean_kPa"] = round(statistics.fmean(track), 3)
+        ang = [r for r in self.rows if r.get("angle_deg") is not None]
+        if ang:
+            out["angles_measured"] = len(ang)
+            out["angle_max_deg"] = round(max(r["angle_deg"] for r in ang), 2)
+        f = [r["force_N"] for r in self.rows if r.get("force_N") is not None]
+        if f:
+            out["force_max_N"] = round(max(f), 3)
+        if self.cal_points:
+            out["calibration_points"] = len(self.cal_points)
+        if getattr(self.rig, "calibrator", None) is not None:
+            out["calibrator_lines_bad"] = self.rig.calibrator.stats.lines_bad
+        return out
+
+    # -- valve calibration ---------------------------------------------------------------------
+    def finish_calibration(self) -> None:
+        """Fit command counts and monitor counts against the calibrator; store in EEPROM."""
+        import numpy as np
+
+        pts = [
+            (r["_command_counts"], r["_monitor_counts"], r["calibrator_kPa"])
+            for r in self.rows
+            if r["setpoint_kPa"] >= self.valve_min_kPa
+            and r["calibrator_kPa"] is not None
+            and r["_command_counts"] is not None
+        ]
+        self.cal_points = pts
+        if len(pts) < 2:
+            raise Abort("valve calibration: fewer than two usable points")
+        cmd = np.array([p[0] for p in pts], float)
+        kpa = np.array([p[2] for p in pts], float)
+        k, c0 = np.polyfit(kpa, cmd, 1)  # counts = c0 + k * kPa
+        resid = cmd - (c0 + k * kpa)
+        fit = {
+            "cz": int(round(c0 * 10)),
+            "cs": int(round(k * 1000)),
+            "command_residual_counts_max": round(float(np.max(np.abs(resid))), 2),
+            "points": [[float(a), (None if b is None else float(b)), float(c)] for a, b, c in pts],
+        }
+        mons = [p for p in pts if p[1] is not None]
+        if len(mons) >= 2:
+            m = np.array([p[1] for p in mons], float)
+            mk = np.array([p[2] for p in mons], float)
+            m1, m0 = np.polyfit(mk, m, 1)  # adc = m0 + m1 * kPa
+            fit["mz"] = int(round(m0 * 10))
+            fit["ms"] = int(round(m1 * 1000))
+        brief = {k: v for k, v in fit.items() if k != "points"}
+        self.event("INFO", f"valve calibration fit: {brief}")
+        table = {k: fit[k] for k in ("cz", "cs", "mz", "ms") if k in fit}
+        stored = None
+        if self.plan.write_calibration and len(table) == 4:
+            self.rig.valve.write_calibration(table)
+            try:
+                stored = self.rig.valve.read_calibration()
+            except Exception:
+                stored = None
+            self.event("INFO", f"calibration written to the firmware EEPROM: {table}")
+        self.writer.update(calibration={"fit": fit, "written": stored if stored else None})
+
+
+def run_plan(rig, plan: Plan, out_dir, **kw) -> RunResult:
+    return Runner(rig, plan, out_dir, **kw).run()

@@ -68,6 +68,12 @@ def register(subparsers) -> None:
         metavar="LIST",
         help="pressures in kPa: 5,15,30 (default); at most 30 kPa",
     )
+    p.add_argument(
+        "--design",
+        default=None,
+        metavar="FILE",
+        help="base design (TOML) for every other parameter; default: the paper's prototype",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if present)")
     p.add_argument(
         "--workers",
@@ -111,8 +117,9 @@ def run(args) -> int:
         raise BadInput("--pressures must lie in (0, 30] kPa (the actuator's safety limit)")
     if args.workers is not None and args.workers < 1:
         raise BadInput(f"--workers must be at least 1, got {args.workers}")
+    base = _base_design(args.design) if args.design else None
     try:
-        params = grid_params(n_values, E_values)
+        params = grid_params(n_values, E_values, base=base)
         summary = run_sweep(
             params,
             pressures,
@@ -137,6 +144,7 @@ def run(args) -> int:
             raise RunFailed(f"cannot use dask scheduler {args.dask}: {exc}") from None
         raise
     doc = summary.to_dict()
+    doc["base_design"] = base
     if args.json:
         print(json.dumps(doc))
     else:
@@ -161,3 +169,28 @@ def run(args) -> int:
                 line += f"; paper n={paper['n']} E/mu {paper['E_over_mu']:g}"
             print(line)
     return 0
+
+
+def _base_design(path: str) -> dict:
+    """Design keyword arguments from a TOML file, without n and E (the swept ones)."""
+    import dataclasses
+
+    from rig.errors import BadInput
+
+    try:
+        from simulator import Design
+    except ImportError as exc:
+        raise BadInput(f"--design needs the simulator's Design: {exc}") from None
+    try:
+        d = Design.from_toml(path)
+    except FileNotFoundError:
+        raise BadInput(f"design file {path} does not exist") from None
+    except (ValueError, OSError) as exc:
+        raise BadInput(f"design file {path}: {exc}") from None
+    out = {}
+    for f in dataclasses.fields(d):
+        if f.name in ("n", "E_MPa"):
+            continue
+        v = getattr(d, f.name)
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out

@@ -1,0 +1,71 @@
+"""`softbend report RUN_DIR...`: the sim-versus-experiment report (HTML + figures + summary)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "report",
+        help="the sim-versus-experiment report of one or more run folders",
+        description="Write one self-contained HTML report (figures embedded, printable) of "
+        "the run folders, with the PNG and SVG of every figure and a summary CSV/JSON beside "
+        "it. The simulator's prediction for each run's design is computed and cached on disk "
+        "($SOFTBEND_CACHE, default ~/.cache/softbend) with --sim auto.",
+    )
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folder(s)")
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help="the HTML file to write (default: RUN_DIR/report.html for one run, "
+        "report.html in the runs' common folder for several)",
+    )
+    p.add_argument(
+        "--sim",
+        default="auto",
+        metavar="auto|none|FILE",
+        help="auto: run the simulator for each run's design (cached); none: no prediction; "
+        "FILE: a `softbend simulate --json` document (default: auto)",
+    )
+    p.add_argument("--cache-dir", metavar="DIR", help="simulator cache folder")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from rig.errors import BadInput
+
+    for d in args.run_dirs:
+        path = Path(d)
+        if not path.is_dir():
+            raise BadInput(f"{d}: no such run folder")
+        if not (path / "manifest.json").is_file():
+            raise BadInput(f"{d}: not a run folder (no manifest.json)")
+    sim = args.sim
+    if sim not in ("auto", "none") and not Path(sim).is_file():
+        raise BadInput(f"--sim {sim}: give auto, none, or an existing JSON file")
+
+    from rig.report.report import summary_path, write_report
+
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    html = write_report(args.run_dirs, out=args.out, sim=sim, cache_dir=args.cache_dir, log=log)
+    summary = json.loads(summary_path(html).read_text(encoding="utf-8"))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for r in summary["runs"]:
+            line = f"{r['run_id']}: {r['status']}"
+            if r.get("max_angle_deg") is not None:
+                line += (
+                    f", max {r['max_angle_deg']:.1f} deg at {r['max_angle_pressure_kPa']:.1f} kPa"
+                )
+            if r.get("max_abs_dev_pct") is not None:
+                line += f", max deviation from sim {r['max_abs_dev_pct']:.1f} %"
+            print(line, file=sys.stderr)
+        print(f"report: {html}", file=sys.stderr)
+    return 0

@@ -1,0 +1,229 @@
+"""Simulator predictions for the report: run the simulator (cached on disk), or read a
+`softbend simulate --json` document, or none.
+
+The disk cache key is the design (Design.to_dict()), the requested pressures and the code
+version of the simulator (its package version and a hash of its source files), so editing
+the simulator invalidates old entries. Cache folder: `cache_dir`, else $SOFTBEND_CACHE,
+else ~/.cache/softbend; entries live in <cache>/sim/<key>.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from rig.errors import BadInput
+from rig.report.analysis import Prediction
+
+CACHE_FORMAT = 1
+
+
+def cache_root(cache_dir: str | Path | None = None) -> Path:
+    if cache_dir:
+        return Path(cache_dir)
+    env = os.environ.get("SOFTBEND_CACHE")
+    if env:
+        return Path(env)
+    return Path.home() / ".cache" / "softbend"
+
+
+def simulator_code_version() -> str:
+    """Package version + a hash of every .py file of the simulator package."""
+    import simulator
+
+    h = hashlib.sha256()
+    root = Path(simulator.__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    version = getattr(simulator, "__version__", "")
+    return f"{version}+{h.hexdigest()[:16]}"
+
+
+def _design_from_dict(design: dict):
+    from simulator import Design
+
+    if not design:
+        return Design()
+    if hasattr(Design, "from_dict"):
+        return Design.from_dict(design)
+    if dataclasses.is_dataclass(Design):
+        names = {f.name for f in dataclasses.fields(Design)}
+        return Design(**{k: v for k, v in design.items() if k in names})
+    return Design(**design)
+
+
+def _points_of(doc) -> tuple[list[float], list[float]] | None:
+    """Find the (pressures, angles) of a simulate document, wherever they sit in it."""
+    if isinstance(doc, dict):
+        if isinstance(doc.get("points"), list):
+            pts = [p for p in doc["points"] if isinstance(p, dict) and "angle_deg" in p]
+            if pts:
+                return (
+                    [float(p["pressure_kPa"]) for p in pts],
+                    [float(p["angle_deg"]) for p in pts],
+                )
+        for pk, ak in (("pressures_kPa", "angles_deg"), ("pressure_kPa", "angle_deg")):
+            if isinstance(doc.get(pk), list) and isinstance(doc.get(ak), list):
+                return [float(x) for x in doc[pk]], [float(x) for x in doc[ak]]
+        for key in ("result", "path", "results", "simulation"):
+            if key in doc:
+                found = _points_of(doc[key])
+                if found:
+                    return found
+    if isinstance(doc, list):
+        for item in doc:
+            found = _points_of(item)
+            if found:
+                return found
+    return None
+
+
+def _find(doc, key):
+    if isinstance(doc, dict):
+        if key in doc:
+            return doc[key]
+        for v in doc.values():
+            if isinstance(v, dict):
+                found = _find(v, key)
+                if found is not None:
+                    return found
+    return None
+
+
+def prediction_from_doc(doc, source: str) -> Prediction:
+    found = _points_of(doc)
+    if not found:
+        raise BadInput(f"{source}: no points with pressure_kPa and angle_deg in it")
+    pressures, angles = found
+    pairs = sorted(
+        (p, a) for p, a in zip(pressures, angles) if math.isfinite(p) and math.isfinite(a)
+    )
+    last = _find(doc, "last_converged_kPa")
+    converged = _find(doc, "converged")
+    if isinstance(last, int | float) and converged is False:
+        pairs = [(p, a) for p, a in pairs if p <= last + 1e-9]
+    force = _find(doc, "blocking_force")
+    force_pairs = []
+    if isinstance(force, list):
+        for item in force:
+            if isinstance(item, dict) and "force_N" in item:
+                force_pairs.append((float(item["pressure_kPa"]), float(item["force_N"])))
+            elif isinstance(item, list | tuple) and len(item) == 2:
+                force_pairs.append((float(item[0]), float(item[1])))
+    design = _find(doc, "design")
+    return Prediction(
+        pressures_kPa=[p for p, _ in pairs],
+        angles_deg=[a for _, a in pairs],
+        source=source,
+        converged=converged is not False,
+        reason=_find(doc, "reason") if converged is False else None,
+        design=design if isinstance(design, dict) else {},
+        force=force_pairs,
+    )
+
+
+def load_sim_file(path: str | Path) -> Prediction:
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise BadInput(f"--sim {path}: cannot read ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise BadInput(f"--sim {path}: not a JSON document ({exc})") from None
+    return prediction_from_doc(doc, f"file {path.name}")
+
+
+def cache_key(design: dict, pressures_kPa: list[float], code_version: str) -> str:
+    blob = json.dumps(
+        {
+            "format": CACHE_FORMAT,
+            "design": design,
+            "pressures_kPa": [round(float(p), 4) for p in pressures_kPa],
+            "code": code_version,
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+class SimRunner:
+    """Runs the simulator for designs, through the disk cache; remembers what it did."""
+
+    def __init__(self, cache_dir=None, log=None):
+        self.root = cache_root(cache_dir) / "sim"
+        self.log = log or (lambda msg: None)
+        self.hits = 0
+        self.misses = 0
+        self._memo: dict[str, Prediction] = {}
+
+    def predict(self, design: dict, pressures_kPa: list[float]) -> Prediction:
+        import simulator  # noqa: F401  (ImportError: the simulator is not there)
+        from simulator import solve_path
+
+        d = _design_from_dict(design)
+        design_dict = d.to_dict() if hasattr(d, "to_dict") else dict(design)
+        code = simulator_code_version()
+        pressures = sorted({round(float(p), 4) for p in pressures_kPa})
+        key = cache_key(design_dict, pressures, code)
+        if key in self._memo:
+            return self._memo[key]
+        entry = self.root / f"{key}.json"
+        if entry.is_file():
+            try:
+                doc = json.loads(entry.read_text(encoding="utf-8"))
+                pred = prediction_from_doc(doc["result"], "simulator (cached)")
+                pred.design = design_dict
+                self.hits += 1
+                self._memo[key] = pred
+                self.log(f"simulator: cache hit {entry.name}")
+                return pred
+            except (OSError, ValueError, KeyError, BadInput):
+                pass  # a broken entry is recomputed
+        self.misses += 1
+        self.log(f"simulator: solving {len(pressures)} pressures up to {max(pressures):g} kPa")
+        t0 = time.perf_counter()
+        res = solve_path(d, pressures_kPa=pressures)
+        wall = time.perf_counter() - t0
+        result = res.to_dict() if hasattr(res, "to_dict") else None
+        if not isinstance(result, dict) or _points_of(result) is None:
+            result = {
+                "points": [
+                    {"pressure_kPa": float(p.pressure_kPa), "angle_deg": float(p.angle_deg)}
+                    for p in res.points
+                ],
+                "converged": bool(getattr(res, "converged", True)),
+                "last_converged_kPa": getattr(res, "last_converged_kPa", None),
+                "reason": getattr(res, "reason", None),
+            }
+        pred = prediction_from_doc(result, "simulator")
+        pred.design = design_dict
+        doc = {
+            "format": CACHE_FORMAT,
+            "design": design_dict,
+            "pressures_kPa": pressures,
+            "code_version": code,
+            "wall_s": wall,
+            "result": result,
+        }
+        try:
+            _write_atomic(entry, json.dumps(doc, default=str))
+        except OSError as exc:
+            self.log(f"simulator: cannot write the cache ({exc})")
+        self._memo[key] = pred
+        return pred

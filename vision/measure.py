@@ -1,0 +1,580 @@
+"""The bending angle from one frame: ArUco markers on the covers, or the silhouette.
+
+The angle is the rotation of the top (tip) cover relative to the fixed bottom (base)
+cover, counter-clockwise positive as a viewer sees the image, wrapped to (-180, 180].
+
+ArUco: cv2.aruco.ArucoDetector finds the markers (on a downscaled copy for speed, with
+sub-pixel corner refinement); each marker's four outer edges are then re-measured at full
+resolution from ~30-60 sub-pixel edge crossings each and fitted as straight lines, which
+gives the in-plane angle (circular mean of the four edges) and refined corners. With a
+camera calibration the edge points are undistorted and solvePnP (IPPE_SQUARE) gives each
+marker's 3D pose; the angle is the relative rotation about the base marker's normal.
+
+Every check that can fail gives ok = False with the reason; there is no "best guess".
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vision.synth import aruco_dictionary, marker_modules
+
+
+@dataclass
+class CameraCalibration:
+    camera_matrix: np.ndarray
+    dist_coeffs: np.ndarray
+    image_size: tuple[int, int] | None = None
+    rms_px: float | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CameraCalibration:
+        try:
+            k = np.asarray(d["camera_matrix"], float).reshape(3, 3)
+            dist = np.asarray(d.get("dist_coeffs", [0, 0, 0, 0, 0]), float).ravel()
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ValueError(f"not a camera file: {exc}") from exc
+        size = d.get("image_size")
+        return cls(k, dist, tuple(size) if size else None, d.get("rms_px"))
+
+    @classmethod
+    def load(cls, path) -> CameraCalibration:
+        with open(path) as fh:
+            return cls.from_dict(json.load(fh))
+
+    def to_dict(self) -> dict:
+        return {
+            "image_size": list(self.image_size) if self.image_size else None,
+            "camera_matrix": np.asarray(self.camera_matrix).tolist(),
+            "dist_coeffs": np.asarray(self.dist_coeffs).ravel().tolist(),
+            "rms_px": self.rms_px,
+        }
+
+
+@dataclass
+class AngleConfig:
+    method: str = "aruco"  # "aruco" | "silhouette"
+    dictionary: str = "DICT_4X4_50"
+    base_id: int = 0
+    tip_id: int = 1
+    marker_mm: float = 20.0
+    camera: CameraCalibration | None = None
+    zero_offset_deg: float = 0.0  # signed angle of a zero-pressure frame, subtracted
+    zero_tip_offset_mm: tuple[float, float] | None = None
+    # acceptance limits ("never a confident wrong number")
+    min_marker_px: float = 24.0
+    max_edge_width_px: float = 3.6  # 25-75 % rise distance of the marker's outer edges
+    max_edge_rms_px: float = 0.35
+    min_contrast: float = 40.0
+    max_tilt_deg: float = 35.0
+    warn_tilt_deg: float = 10.0
+    max_edge_spread_deg: float = 3.0
+    max_size_ratio: float = 1.35
+    detect_long_side_px: int = 960  # detection runs on a copy this size (0: full size)
+    # silhouette
+    background: np.ndarray | None = None
+    silhouette_threshold: float | None = None  # grey level; None: Otsu
+    min_end_px: float = 20.0
+
+    def __post_init__(self):
+        if self.method not in ("aruco", "silhouette"):
+            raise ValueError(f"unknown method {self.method!r} (aruco or silhouette)")
+        if isinstance(self.camera, dict):
+            self.camera = CameraCalibration.from_dict(self.camera)
+
+
+@dataclass
+class MarkerPose:
+    id: int
+    corners_px: list  # 4 x [x, y], TL TR BR BL, refined
+    center_px: tuple[float, float]
+    angle_deg: float  # in-plane, counter-clockwise as seen in the image
+    side_px: float
+    edge_rms_px: float
+    edge_width_px: float
+    contrast: float
+    tilt_deg: float | None = None
+    rvec: list | None = None
+    tvec_mm: list | None = None
+
+
+@dataclass
+class AngleResult:
+    ok: bool
+    angle_deg: float | None
+    signed_angle_deg: float | None
+    method: str
+    error: str | None = None
+    quality: float = 0.0
+    raw_signed_angle_deg: float | None = None  # before the zero offset
+    base: MarkerPose | None = None
+    tip: MarkerPose | None = None
+    px_per_mm: float | None = None
+    tip_offset_mm: tuple[float, float] | None = None  # tip centre in the base marker frame
+    tip_displacement_mm: tuple[float, float] | None = None  # relative to the zero frame
+    curvature_per_mm: float | None = None
+    curvature_per_px: float | None = None
+    tilt_deg: float | None = None
+    warnings: list = field(default_factory=list)
+    centerline_px: list | None = None
+    ends_px: list | None = None  # silhouette: the two fitted end lines
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _fail(method: str, error: str, **kw) -> AngleResult:
+    return AngleResult(
+        ok=False, angle_deg=None, signed_angle_deg=None, method=method, error=error, **kw
+    )
+
+
+def _wrap(deg: float) -> float:
+    w = (deg + 180.0) % 360.0 - 180.0
+    return 180.0 if w == -180.0 else w
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    if image is None or not isinstance(image, np.ndarray) or image.size == 0:
+        raise ValueError("empty image")
+    if image.ndim == 2:
+        g = image
+    elif image.ndim == 3 and image.shape[2] == 3:
+        g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    elif image.ndim == 3 and image.shape[2] == 4:
+        g = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
+    elif image.ndim == 3 and image.shape[2] == 1:
+        g = image[..., 0]
+    else:
+        raise ValueError(f"unsupported image shape {image.shape}")
+    if g.dtype != np.uint8:
+        g = cv2.normalize(g, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return g
+
+
+# ----------------------------------------------------------------------------------------
+# ArUco
+
+_DETECTORS: dict = {}
+
+
+def _detector(dictionary: str):
+    if dictionary not in _DETECTORS:
+        p = cv2.aruco.DetectorParameters()
+        p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        p.adaptiveThreshWinSizeMin = 7
+        p.adaptiveThreshWinSizeMax = 17
+        p.adaptiveThreshWinSizeStep = 10
+        _DETECTORS[dictionary] = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), p)
+    return _DETECTORS[dictionary]
+
+
+def detect_markers(gray: np.ndarray, config: AngleConfig, rois=None) -> dict[int, list]:
+    """{id: [corners (4,2) float64, ...]} in full-resolution pixel coordinates."""
+    det = _detector(config.dictionary)
+    found: dict[int, list] = {}
+    regions = rois if rois else [(0, 0, gray.shape[1], gray.shape[0])]
+    for x0, y0, x1, y1 in regions:
+        sub = gray[y0:y1, x0:x1]
+        long_side = max(sub.shape)
+        scale = 1.0
+        if config.detect_long_side_px and long_side > config.detect_long_side_px * 1.1:
+            scale = config.detect_long_side_px / long_side
+            sub = cv2.resize(sub, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        corners, ids, _ = det.detectMarkers(sub)
+        if ids is None:
+            continue
+        for c, i in zip(corners, ids.ravel()):
+            c = c.reshape(4, 2).astype(np.float64)
+            # pixel centres at integers: x_full = (x_small + 0.5) / s - 0.5
+            c = (c + 0.5) / scale - 0.5 + np.array([x0, y0])
+            found.setdefault(int(i), []).append(c)
+    if rois:
+        # the same marker may be seen in two overlapping regions
+        for k, lst in found.items():
+            uniq = []
+            for c in lst:
+                if all(np.abs(c.mean(0) - u.mean(0)).max() > 3 for u in uniq):
+                    uniq.append(c)
+            found[k] = uniq
+    return found
+
+
+def _fit_line(pts: np.ndarray):
+    """Total least squares line with one round of outlier rejection.
+
+    Returns (point, unit direction, rms residual, inlier fraction)."""
+    keep = np.ones(len(pts), bool)
+    for _ in range(2):
+        p = pts[keep]
+        c = p.mean(0)
+        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+        d = vt[0]
+        nrm = np.array([-d[1], d[0]])
+        res = (pts - c) @ nrm
+        mad = np.median(np.abs(res[keep]))
+        keep = np.abs(res) <= max(4.5 * mad, 0.25)
+        if keep.sum() < 4:
+            keep[:] = True
+            break
+    p = pts[keep]
+    c = p.mean(0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    d = vt[0]
+    nrm = np.array([-d[1], d[0]])
+    rms = float(np.sqrt(np.mean(((p - c) @ nrm) ** 2)))
+    return c, d, rms, float(keep.mean())
+
+
+def _intersect(c1, d1, c2, d2):
+    a = np.array([d1, -d2]).T
+    if abs(np.linalg.det(a)) < 1e-9:
+        return None
+    t = np.linalg.solve(a, c2 - c1)
+    return c1 + t[0] * d1
+
+
+def refine_marker(gray: np.ndarray, corners: np.ndarray, config: AngleConfig, mid: int):
+    """Re-measure the four outer edges. Returns (info dict) or (None, reason)."""
+    side = float(np.mean(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)))
+    module = side / marker_modules(config.dictionary)
+    reach = float(np.clip(0.6 * module, 2.5, 8.0))
+    step = 0.25
+    offs = np.arange(-reach, reach + 1e-9, step)
+    nsamp = int(np.clip(side / 1.5, 10, 64))
+    ts = np.linspace(0.12, 0.88, nsamp)
+    mx, my, bases, normals = [], [], [], []
+    for i in range(4):
+        p0, p1 = corners[i], corners[(i + 1) % 4]
+        d = p1 - p0
+        d = d / np.linalg.norm(d)
+        n = np.array([d[1], -d[0]])  # outward for ArUco's clockwise corner order
+        b = p0[None, :] + ts[:, None] * (p1 - p0)[None, :]
+        pts = b[:, None, :] + offs[None, :, None] * n[None, None, :]
+        mx.append(pts[..., 0])
+        my.append(pts[..., 1])
+        bases.append(b)
+        normals.append(n)
+    mapx = np.concatenate(mx).astype(np.float32)
+    mapy = np.concatenate(my).astype(np.float32)
+    prof = cv2.remap(gray, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = prof.astype(np.float32)
+    k = max(2, len(offs) // 6)
+    lo = prof[:, :k].mean(1)
+    hi = prof[:, -k:].mean(1)
+    contrast = hi - lo
+    good = contrast > config.min_contrast * 0.5
+
+    def crossing(level):
+        above = prof >= level[:, None]
+        # first sample at or above the level after which the profile stays mostly above
+        idx = np.argmax(above, axis=1)
+        idx = np.clip(idx, 1, len(offs) - 1)
+        r = np.arange(len(prof))
+        v0 = prof[r, idx - 1]
+        v1 = prof[r, idx]
+        frac = np.clip((level - v0) / np.maximum(v1 - v0, 1e-6), 0, 1)
+        return offs[idx - 1] + frac * step
+
+    e50 = crossing(lo + 0.5 * contrast)
+    e25 = crossing(lo + 0.25 * contrast)
+    e75 = crossing(lo + 0.75 * contrast)
+    width = e75 - e25
+    lines = []
+    rms_all, widths = [], []
+    for i in range(4):
+        sl = slice(i * nsamp, (i + 1) * nsamp)
+        g = good[sl] & (np.abs(e50[sl]) < reach - 0.5)
+        if g.sum() < max(6, nsamp // 2):
+            return None, f"marker {mid}: edge {i} not found (occluded or low contrast)"
+        pts = bases[i][g] + e50[sl][g][:, None] * normals[i][None, :]
+        if config.camera is not None:
+            pts = cv2.undistortPoints(
+                pts.reshape(-1, 1, 2),
+                config.camera.camera_matrix,
+                config.camera.dist_coeffs,
+                P=config.camera.camera_matrix,
+            ).reshape(-1, 2)
+        c, d, rms, inl = _fit_line(pts.astype(np.float64))
+        if inl < 0.7:
+            return None, f"marker {mid}: edge {i} is not straight (occluded or inconsistent)"
+        d0 = corners[(i + 1) % 4] - corners[i]
+        if d @ d0 < 0:
+            d = -d
+        lines.append((c, d))
+        rms_all.append(rms)
+        widths.append(float(np.median(width[sl][g])))
+    refined = []
+    for i in range(4):
+        q = _intersect(*lines[(i - 1) % 4], *lines[i])
+        if q is None:
+            return None, f"marker {mid}: degenerate corners"
+        refined.append(q)
+    refined = np.array(refined)
+    det_c = corners
+    if config.camera is not None:
+        det_c = cv2.undistortPoints(
+            corners.reshape(-1, 1, 2),
+            config.camera.camera_matrix,
+            config.camera.dist_coeffs,
+            P=config.camera.camera_matrix,
+        ).reshape(-1, 2)
+    shift = float(np.max(np.linalg.norm(refined - det_c, axis=1)))
+    angles = np.array([math.atan2(d[1], d[0]) - i * math.pi / 2 for i, (_, d) in enumerate(lines)])
+    mean = math.atan2(np.sin(angles).mean(), np.cos(angles).mean())
+    spread = float(np.degrees(np.max(np.abs(np.angle(np.exp(1j * (angles - mean)))))))
+    # affine tilt estimate: ratio of the singular values of the quad's two diagonals' frame
+    e1 = (refined[1] - refined[0] + refined[2] - refined[3]) / 2
+    e2 = (refined[3] - refined[0] + refined[2] - refined[1]) / 2
+    sv = np.linalg.svd(np.array([e1, e2]), compute_uv=False)
+    tilt = float(np.degrees(np.arccos(np.clip(sv[1] / sv[0], 0, 1))))
+    return {
+        "corners": refined,
+        "side": float(np.mean(np.linalg.norm(refined - np.roll(refined, -1, 0), axis=1))),
+        "angle_img_rad": mean,  # clockwise positive (image y down)
+        "rms": float(max(rms_all)),
+        "width": float(max(widths)),
+        "contrast": float(np.median(contrast)),
+        "shift": shift,
+        "spread": spread,
+        "tilt": tilt,
+    }, None
+
+
+def _pose(info: dict, config: AngleConfig):
+    s = config.marker_mm / 2
+    obj = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], np.float64)
+    ok, rvec, tvec = cv2.solvePnP(
+        obj,
+        info["corners"].reshape(-1, 1, 2),
+        config.camera.camera_matrix,
+        None,  # corners are already undistorted
+        flags=cv2.SOLVEPNP_IPPE_SQUARE,
+    )
+    if not ok:
+        return None
+    rot, _ = cv2.Rodrigues(rvec)
+    return rot, rvec.ravel(), tvec.ravel()
+
+
+def _aruco(gray: np.ndarray, config: AngleConfig, rois=None) -> AngleResult:
+    method = "aruco"
+    found = detect_markers(gray, config, rois)
+    names = {"base": config.base_id, "tip": config.tip_id}
+    for role in ("tip", "base"):
+        mid = names[role]
+        if mid not in found:
+            return _fail(method, f"{role} marker (id {mid}) not found")
+        if len(found[mid]) > 1:
+            return _fail(method, f"{role} marker (id {mid}) seen {len(found[mid])} times")
+    infos = {}
+    warnings = []
+    for role in ("tip", "base"):
+        mid = names[role]
+        c = found[mid][0]
+        side0 = float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
+        if side0 < config.min_marker_px:
+            return _fail(
+                method, f"{role} marker too small: {side0:.1f} px < {config.min_marker_px:g} px"
+            )
+        info, why = refine_marker(gray, c, config, mid)
+        if info is None:
+            return _fail(method, f"{role} {why}")
+        if info["contrast"] < config.min_contrast:
+            return _fail(
+                method, f"{role} marker contrast too low ({info['contrast']:.0f} grey levels)"
+            )
+        if info["width"] > config.max_edge_width_px:
+            return _fail(
+                method,
+                f"{role} marker too blurred: edge width {info['width']:.1f} px"
+                f" > {config.max_edge_width_px:g} px",
+            )
+        if info["rms"] > config.max_edge_rms_px:
+            return _fail(
+                method, f"{role} marker edges not straight (rms {info['rms']:.2f} px): occluded?"
+            )
+        if info["shift"] > 2.5 + 0.04 * info["side"]:
+            return _fail(method, f"{role} marker corners inconsistent ({info['shift']:.1f} px)")
+        if info["tilt"] > config.max_tilt_deg:
+            return _fail(method, f"{role} marker too tilted ({info['tilt']:.0f} deg)")
+        if info["spread"] > config.max_edge_spread_deg + info["tilt"] * 0.25:
+            return _fail(
+                method, f"{role} marker edges disagree ({info['spread']:.1f} deg): inconsistent"
+            )
+        infos[role] = info
+    ratio = infos["tip"]["side"] / infos["base"]["side"]
+    if not (1 / config.max_size_ratio <= ratio <= config.max_size_ratio):
+        return _fail(method, f"marker sizes disagree (tip/base = {ratio:.2f})")
+    b, t = infos["base"], infos["tip"]
+    poses = {}
+    tilt = max(b["tilt"], t["tilt"])
+    if config.camera is not None:
+        for role in ("base", "tip"):
+            p = _pose(infos[role], config)
+            if p is None:
+                return _fail(method, f"{role} marker pose not found (solvePnP)")
+            poses[role] = p
+        rb, rt = poses["base"][0], poses["tip"][0]
+        rel = rb.T @ rt
+        raw = math.degrees(math.atan2(rel[1, 0] - rel[0, 1], rel[0, 0] + rel[1, 1]))
+        tilts = {r: math.degrees(math.acos(np.clip(-poses[r][0][2, 2], -1, 1))) for r in poses}
+        tilt = tilts["base"]
+        off = rb.T @ (poses["tip"][2] - poses["base"][2])
+        tip_offset = (float(off[0]), float(off[1]))
+        px_per_mm = b["side"] / config.marker_mm
+    else:
+        raw = -math.degrees(t["angle_img_rad"] - b["angle_img_rad"])
+        px_per_mm = b["side"] / config.marker_mm
+        dc = (t["corners"].mean(0) - b["corners"].mean(0)) / px_per_mm
+        a = b["angle_img_rad"]
+        # into the base marker frame: x along its top edge, y toward its top (image up)
+        x = dc[0] * math.cos(a) + dc[1] * math.sin(a)
+        y = dc[0] * math.sin(a) - dc[1] * math.cos(a)
+        tip_offset = (float(x), float(y))
+        tilts = {"base": b["tilt"], "tip": t["tilt"]}
+    if tilt > config.warn_tilt_deg:
+        warnings.append(f"camera tilted {tilt:.0f} deg from square to the bending plane")
+    raw = _wrap(raw)
+    signed = _wrap(raw - config.zero_offset_deg)
+    disp = None
+    if config.zero_tip_offset_mm is not None:
+        disp = (
+            tip_offset[0] - config.zero_tip_offset_mm[0],
+            tip_offset[1] - config.zero_tip_offset_mm[1],
+        )
+
+    def pose_of(role):
+        info = infos[role]
+        c = info["corners"]
+        p = poses.get(role)
+        return MarkerPose(
+            id=names[role],
+            corners_px=c.tolist(),
+            center_px=(float(c[:, 0].mean()), float(c[:, 1].mean())),
+            angle_deg=-math.degrees(info["angle_img_rad"]),
+            side_px=info["side"],
+            edge_rms_px=info["rms"],
+            edge_width_px=info["width"],
+            contrast=info["contrast"],
+            tilt_deg=tilts[role],
+            rvec=None if p is None else p[1].tolist(),
+            tvec_mm=None if p is None else p[2].tolist(),
+        )
+
+    q = 1.0
+    for info in infos.values():
+        q *= float(np.clip(1 - info["rms"] / config.max_edge_rms_px, 0, 1) ** 0.5)
+        q *= float(np.clip(1 - info["width"] / (2 * config.max_edge_width_px), 0, 1))
+        q *= float(np.clip(info["side"] / (3 * config.min_marker_px), 0, 1) ** 0.5)
+    return AngleResult(
+        ok=True,
+        angle_deg=abs(signed),
+        signed_angle_deg=signed,
+        method=method,
+        quality=round(q, 3),
+        raw_signed_angle_deg=raw,
+        base=pose_of("base"),
+        tip=pose_of("tip"),
+        px_per_mm=px_per_mm,
+        tip_offset_mm=tip_offset,
+        tip_displacement_mm=disp,
+        tilt_deg=tilt,
+        warnings=warnings,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+
+
+def measure_angle(
+    image: np.ndarray, config: AngleConfig | None = None, *, rois=None
+) -> AngleResult:
+    """Measure one frame (BGR or grey). Never raises for a bad frame: ok=False, error=why."""
+    config = config or AngleConfig()
+    try:
+        gray = to_gray(image)
+    except ValueError as exc:
+        return _fail(config.method, str(exc))
+    if config.method == "silhouette":
+        from vision.silhouette import measure_silhouette
+
+        return measure_silhouette(gray, config)
+    return _aruco(gray, config, rois)
+
+
+class AngleTracker:
+    """Measures a sequence of frames, searching near the last markers first (for speed).
+
+    Falls back to the full frame whenever a marker is not found near its last place."""
+
+    def __init__(self, config: AngleConfig | None = None, margin: float = 1.0):
+        self.config = config or AngleConfig()
+        self.margin = margin
+        self.last: dict[str, np.ndarray] = {}
+        self.tracked_frames = 0
+        self.full_frames = 0
+
+    def reset(self) -> None:
+        self.last = {}
+
+    def _rois(self, shape):
+        h, w = shape[:2]
+        rois = []
+        for c in self.last.values():
+            side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
+            pad = side * (0.5 + self.margin)
+            x0 = int(max(c[:, 0].min() - pad, 0))
+            y0 = int(max(c[:, 1].min() - pad, 0))
+            x1 = int(min(c[:, 0].max() + pad + 1, w))
+            y1 = int(min(c[:, 1].max() + pad + 1, h))
+            rois.append((x0, y0, x1, y1))
+        return rois
+
+    def measure(self, image: np.ndarray) -> AngleResult:
+        cfg = self.config
+        if cfg.method != "aruco":
+            return measure_angle(image, cfg)
+        try:
+            gray = to_gray(image)
+        except ValueError as exc:
+            return _fail(cfg.method, str(exc))
+        res = None
+        if len(self.last) == 2:
+            res = _aruco(gray, cfg, self._rois(gray.shape))
+            if res.ok:
+                self.tracked_frames += 1
+        if res is None or not res.ok:
+            res = _aruco(gray, cfg)
+            self.full_frames += 1
+        if res.ok:
+            self.last = {
+                "base": np.array(res.base.corners_px),
+                "tip": np.array(res.tip.corners_px),
+            }
+        else:
+            self.last = {}
+        return res
+
+
+def zero_from(image: np.ndarray, config: AngleConfig) -> AngleConfig:
+    """A copy of config whose zero is the given zero-pressure frame. Raises ValueError."""
+    import dataclasses
+
+    base = dataclasses.replace(config, zero_offset_deg=0.0, zero_tip_offset_mm=None)
+    r = measure_angle(image, base)
+    if not r.ok:
+        raise ValueError(f"zero frame: {r.error}")
+    return dataclasses.replace(
+        config, zero_offset_deg=r.raw_signed_angle_deg, zero_tip_offset_mm=r.tip_offset_mm
+    )
+
+
+def load_camera(path) -> CameraCalibration:
+    return CameraCalibration.load(Path(path))

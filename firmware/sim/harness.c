@@ -1,0 +1,194 @@
+/* softbend-sim: the real firmware ELF in simavr 1.6, paced to the wall clock.
+ *
+ *   softbend-sim FIRMWARE.elf [--speed X]
+ *
+ * UART0 is bridged to a pseudo-terminal (libsimavrparts uart_pty); the first line on
+ * stdout is "PTY /dev/pts/N". Control channel, one command per line on stdin, one reply
+ * line on stdout each:
+ *   A CH MV   set analog input CH (0 = A0 valve monitor, 1 = A1 force) to MV millivolts -> OK
+ *   P         -> "PWM DUTY OCR1A ICR1 TCCR1A" (DUTY 0..1 on D9 / OC1A)
+ *   T         -> "TIME SIM_S WALL_S LAG_S RESETS"
+ *   Q         quit
+ * Facts from ARCHITECTURE.md: no .mmcu section in the ELF (simavr 1.6 misplaces .data),
+ * MCU and frequency are set here, AVCC/AREF are 5000 mV, stdout is flushed per line. */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <poll.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <simavr/avr_adc.h>
+#include <simavr/avr_ioport.h>
+#include <simavr/sim_avr.h>
+#include <simavr/sim_elf.h>
+#include <simavr/sim_gdb.h>
+#include "parts/uart_pty.h"
+
+#define F_CPU 16000000UL
+#define R_PORTB 0x25
+#define R_TCCR1A 0x80
+#define R_ICR1L 0x86
+#define R_ICR1H 0x87
+#define R_OCR1AL 0x88
+#define R_OCR1AH 0x89
+#define COM1A1 7
+
+static uart_pty_t pty;
+static avr_t *avr;
+static uint32_t analog_mV[2] = {1000, 0}; /* A0 defaults to 1 V = 0 kPa */
+static double speed = 1.0;
+static unsigned resets;
+
+static double wall_now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static void apply_analog(void)
+{
+    for (int ch = 0; ch < 2; ch++)
+        avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + ch), analog_mV[ch]);
+}
+
+static double pwm_duty(unsigned *ocr, unsigned *icr, unsigned *tccr)
+{
+    *tccr = avr->data[R_TCCR1A];
+    *ocr = avr->data[R_OCR1AL] | (avr->data[R_OCR1AH] << 8);
+    *icr = avr->data[R_ICR1L] | (avr->data[R_ICR1H] << 8);
+    if (*tccr & (1u << COM1A1)) {
+        double d = (double)(*ocr + 1) / (double)(*icr + 1);
+        return d > 1.0 ? 1.0 : d;
+    }
+    return (avr->data[R_PORTB] & 0x02) ? 1.0 : 0.0;
+}
+
+static char ctl_buf[256];
+static size_t ctl_len;
+static double t0;
+
+static int handle_line(char *line)
+{
+    unsigned ch, mv;
+    if (sscanf(line, "A %u %u", &ch, &mv) == 2 && ch < 2) {
+        analog_mV[ch] = mv > 5000 ? 5000 : mv;
+        apply_analog();
+        printf("OK\n");
+    } else if (line[0] == 'P') {
+        unsigned ocr, icr, tccr;
+        double d = pwm_duty(&ocr, &icr, &tccr);
+        printf("PWM %.6f %u %u %u\n", d, ocr, icr, tccr);
+    } else if (line[0] == 'T') {
+        double sim = (double)avr->cycle / F_CPU, wall = (wall_now() - t0) * speed;
+        printf("TIME %.6f %.6f %.6f %u\n", sim, wall / speed, wall - sim, resets);
+    } else if (line[0] == 'Q') {
+        return 1;
+    } else {
+        printf("ERR unknown control command\n");
+    }
+    fflush(stdout);
+    return 0;
+}
+
+/* returns 1 to quit */
+static int poll_control(void)
+{
+    struct pollfd pfd = {.fd = 0, .events = POLLIN};
+    while (poll(&pfd, 1, 0) > 0) {
+        if (pfd.revents & (POLLHUP | POLLERR) && !(pfd.revents & POLLIN))
+            return 1;
+        ssize_t n = read(0, ctl_buf + ctl_len, sizeof(ctl_buf) - 1 - ctl_len);
+        if (n <= 0)
+            return n == 0 || (errno != EAGAIN && errno != EINTR);
+        ctl_len += (size_t)n;
+        char *nl;
+        while ((nl = memchr(ctl_buf, '\n', ctl_len)) != NULL) {
+            *nl = 0;
+            if (handle_line(ctl_buf))
+                return 1;
+            size_t used = (size_t)(nl + 1 - ctl_buf);
+            memmove(ctl_buf, nl + 1, ctl_len - used);
+            ctl_len -= used;
+        }
+        if (ctl_len >= sizeof(ctl_buf) - 1)
+            ctl_len = 0;
+    }
+    return 0;
+}
+
+
+
+int main(int argc, char **argv)
+{
+    const char *elf = NULL;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--speed") && i + 1 < argc)
+            speed = atof(argv[++i]);
+        else
+            elf = argv[i];
+    }
+    if (!elf || speed <= 0) {
+        fprintf(stderr, "usage: softbend-sim FIRMWARE.elf [--speed X]\n");
+        return 2;
+    }
+    elf_firmware_t f;
+    memset(&f, 0, sizeof f);
+    if (elf_read_firmware(elf, &f) != 0) {
+        fprintf(stderr, "softbend-sim: cannot read %s\n", elf);
+        return 1;
+    }
+    strcpy(f.mmcu, "atmega328p");
+    f.frequency = F_CPU;
+    avr = avr_make_mcu_by_name(f.mmcu);
+    if (!avr) {
+        fprintf(stderr, "softbend-sim: simavr has no atmega328p\n");
+        return 1;
+    }
+    avr_init(avr);
+    avr->frequency = F_CPU;
+    avr_load_firmware(avr, &f);
+    avr->frequency = F_CPU;
+    avr->vcc = avr->avcc = avr->aref = 5000;
+    avr->log = 0;
+
+    uart_pty_init(avr, &pty);
+    uart_pty_connect(&pty, '0');
+    apply_analog();
+    printf("PTY %s\n", pty.port[0].slavename);
+    fflush(stdout);
+    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
+
+    t0 = wall_now();
+    avr_cycle_count_t next_ctl = 0;
+    for (;;) {
+        for (int i = 0; i < 1000; i++) {
+            avr_flashaddr_t pc = avr->pc;
+            int st = avr_run(avr);
+            if (pc != 0 && avr->pc == 0)
+                resets++;
+            if (st == cpu_Done || st == cpu_Crashed) {
+                fprintf(stderr, "softbend-sim: firmware stopped (state %d)\n", st);
+                return 1;
+            }
+        }
+        double sim = (double)avr->cycle / F_CPU;
+        double wall = (wall_now() - t0) * speed;
+        if (sim > wall + 0.0005) {
+            struct timespec ts = {0, (long)((sim - wall) / speed * 1e9)};
+            nanosleep(&ts, NULL);
+        }
+        if (avr->cycle >= next_ctl) { /* control channel and analog inputs every 1 ms */
+            next_ctl = avr->cycle + F_CPU / 1000;
+            apply_analog();
+            if (poll_control())
+                break;
+        }
+    }
+    uart_pty_stop(&pty);
+    return 0;
+}

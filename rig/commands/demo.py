@@ -1,0 +1,193 @@
+"""`softbend demo`: the main job on the virtual rig.
+
+A pressure ramp 0 -> 25 -> 0 kPa in 2.5 kPa steps with a frame and a vision angle at every
+settled step, then a blocking-force test 0 -> 25 kPa, both as run folders, then the
+sim-versus-experiment report (rig.report.write_report; a summary figure if that is not
+there). Prints where everything is. Timing of the virtual rig is scaled for a few minutes.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+DEMO_SETTINGS = {
+    "dwell_s": 0.4,
+    "settle": {"window_s": 0.3, "max_wait_s": 4.0, "tolerance_kPa": 0.5},
+    "sample_hz": 20.0,
+}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="the main job on the virtual rig: ramp, frames, angles, blocking force, report",
+        description="Run a pressure ramp (0 -> 25 -> 0 kPa, 2.5 kPa steps, a frame and a "
+        "vision angle per step) and a blocking-force test on the virtual rig (the real "
+        "firmware in simavr or its emulator, an ITV2050 model, a calibrator and a GSV-8 "
+        "twin, a camera rendering the simulator's prediction), then write the report.",
+    )
+    p.add_argument("--out", metavar="DIR", help="output folder (default ./runs/demo-<UTC time>)")
+    p.add_argument(
+        "--backend",
+        default="auto",
+        choices=["auto", "simavr", "emulator", "twin"],
+        help="firmware backend of the virtual rig (default: simavr if present)",
+    )
+    p.add_argument(
+        "--peak", type=float, default=25.0, metavar="KPA", help="ramp peak in kPa (default 25)"
+    )
+    p.add_argument(
+        "--step", type=float, default=2.5, metavar="KPA", help="ramp step in kPa (default 2.5)"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    p.set_defaults(func=run)
+
+
+def _log(msg: str) -> None:
+    print(f"demo: {msg}", file=sys.stderr, flush=True)
+
+
+def run(args) -> int:
+    import json
+    from datetime import UTC, datetime
+    from pathlib import Path
+
+    from rig.errors import BadInput, RunFailed
+    from rig.plans import Plan
+    from rig.runner import run_plan
+    from rig.virtual import VirtualRig, predict
+
+    if not 0 < args.peak <= 30 or not 0 < args.step <= args.peak:
+        raise BadInput("demo: --peak must be in (0, 30] kPa and --step in (0, peak]")
+    t0 = time.monotonic()
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / ("demo-" + datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ"))
+    )
+    out.mkdir(parents=True, exist_ok=True)
+
+    _log("simulator prediction for the design (n = 8, Shore 70A; solved once, cached) ...")
+    pred = predict(None)
+    _log(
+        f"prediction: {pred.source}; {pred.angle_at(25.0):.1f} deg and "
+        f"{pred.force_at(25.0):.2f} N at 25 kPa ({time.monotonic() - t0:.1f} s)"
+    )
+
+    ramp = Plan.defaults("ramp").apply(
+        {**DEMO_SETTINGS, "peak_kPa": args.peak, "step_kPa": args.step}
+    )
+    block = Plan.defaults("block").apply(
+        {**DEMO_SETTINGS, "peak_kPa": args.peak, "step_kPa": args.step}
+    )
+    results = {}
+    rig = VirtualRig(backend=args.backend, prediction=pred)
+    with rig:
+        _log(
+            f"virtual rig up: firmware backend {rig.describe()['backend']}, "
+            f"camera {rig.renderer_name}, angle {'vision' if rig.angle_fn else 'none'}"
+        )
+        for name, plan, blocked in (("ramp", ramp, False), ("block", block, True)):
+            rig.blocked = blocked
+            _log(f"{name}: {len(plan.steps())} steps")
+            r = run_plan(rig, plan, out, design=pred.design, progress=not args.quiet)
+            results[name] = r
+            _log(f"{name}: {r.status}" + (f" ({r.reason})" if r.reason else "") + f" -> {r.path}")
+            if r.status != "complete":
+                break
+    run_dirs = [results[k].path for k in results]
+    report = None
+    if all(r.status == "complete" for r in results.values()) and len(results) == 2:
+        report = _report(run_dirs, out, pred)
+    wall = time.monotonic() - t0
+    doc = {
+        "out": str(out),
+        "runs": {
+            k: {
+                "run_dir": str(r.path),
+                "status": r.status,
+                "reason": r.reason,
+                "summary": r.summary,
+            }
+            for k, r in results.items()
+        },
+        "report": str(report) if report else None,
+        "prediction": {
+            "source": pred.source,
+            "angle_at_25kPa_deg": round(pred.angle_at(25), 2),
+            "force_at_25kPa_N": round(pred.force_at(25), 3),
+        },
+        "wall_s": round(wall, 1),
+    }
+    if args.json:
+        print(json.dumps(doc))
+    for k, r in results.items():
+        print(f"{k} run: {r.path}", file=sys.stderr)
+    if report:
+        print(f"report: {report}", file=sys.stderr)
+    print(f"demo took {wall:.0f} s", file=sys.stderr)
+    bad = [r for r in results.values() if r.status != "complete"]
+    if bad:
+        if args.json:
+            return 1
+        raise RunFailed(f"demo run aborted: {bad[0].reason} (folder {bad[0].path})")
+    return 0
+
+
+def _report(run_dirs, out, pred):
+    try:
+        from rig.report import write_report
+    except ImportError:
+        write_report = None
+    if write_report is not None:
+        try:
+            return write_report(run_dirs, out=out / "report.html", sim="auto")
+        except Exception as exc:  # the report is someone else's: fall back, say so
+            _log(f"report failed ({type(exc).__name__}: {exc}); writing a summary figure")
+    return summary_figure(run_dirs, out / "summary.png", pred)
+
+
+def summary_figure(run_dirs, path, pred=None):
+    """Angle and blocking force against pressure, measured and predicted, in one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from rig.runs import read_run
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for d in run_dirs:
+        run = read_run(d)
+        st = run.steps
+        kind = run.manifest["kind"]
+        p = st["calibrator_kPa"].astype(float)
+        if kind == "ramp":
+            ax = axes[0]
+            for direction, mk in (("up", "o"), ("down", "s")):
+                sel = st["direction"] == direction
+                ax.plot(
+                    p[sel], st["angle_deg"][sel].astype(float), mk, label=f"measured {direction}"
+                )
+            if pred is not None:
+                pp = np.linspace(0, 30, 61)
+                ax.plot(pp, [pred.angle_at(x) for x in pp], "-", label=f"predicted ({pred.source})")
+            ax.set_xlabel("chamber pressure (kPa)")
+            ax.set_ylabel("bending angle (deg)")
+        else:
+            ax = axes[1]
+            ax.plot(p, st["force_N"].astype(float), "o", label="measured")
+            if pred is not None:
+                pp = np.linspace(0, 30, 61)
+                ax.plot(pp, [pred.force_at(x) for x in pp], "-", label="predicted")
+            ax.set_xlabel("chamber pressure (kPa)")
+            ax.set_ylabel("blocking force (N)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

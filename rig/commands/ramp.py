@@ -1,0 +1,25 @@
+"""`softbend ramp`: a pressure ramp (staircase or linear, up and down, cycles) on a rig."""
+
+from __future__ import annotations
+
+
+def register(subparsers) -> None:
+    from rig.plans import add_plan_arguments
+    from rig.runner import add_rig_arguments
+
+    p = subparsers.add_parser(
+        "ramp",
+        help="a pressure ramp with frames and angles on a rig (virtual by default)",
+        description="Run a quasi-static pressure ramp: at every step wait until the chamber "
+        "pressure and the bending angle settle, take a frame and log everything into a run "
+        "folder. Defaults: 0 -> 25 -> 0 kPa in 2.5 kPa steps, host limit 30 kPa.",
+    )
+    add_plan_arguments(p, "ramp")
+    add_rig_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from rig.runner import cli_run
+
+    return cli_run(args, "ramp")

@@ -129,7 +129,8 @@ def make_run(
             events.append(f"{t0}.{i:03d}Z WARNING step {i}: no marker found, angle not measured")
     aborted = abort_after_steps is not None
     if aborted:
-        samples.append([f"{t:.3f}", len(plan_sp_run), "30.00", 2000, "31.400", "31.200", "",
+        samples.append([f"{t:.3f}", len(plan_sp_run), "30.00", 2000, "31.400",
+                        "31.200" if calibrator else "", "",
                         "FAULT", "OVERPRESSURE"])  # fmt: skip
         events.append(f"{t0}.900Z ERROR firmware fault OVERPRESSURE: monitor 31.4 kPa > 30 kPa")
         events.append(f"{t0}.901Z ERROR run aborted: valve vented and disarmed")
@@ -184,3 +185,27 @@ def sim_doc(shore="70A", slope=None, pmax=30.0, step=2.5, converged=True):
         "last_converged_kPa": float(ps[-1]),
         "reason": None,
     }
+
+
+def parse_summary_table(html_text: str) -> dict[tuple[str, str], str]:
+    """{(run_id, metric): data-value} of the report's summary table."""
+    import re
+
+    table = html_text[html_text.index('id="summary-table"') :]
+    table = table[: table.index("</table>")]
+    cells = re.findall(
+        r'<td[^>]*data-run="([^"]*)" data-metric="([^"]*)" data-value="([^"]*)"', table
+    )
+    return {(run, metric): value for run, metric, value in cells}
+
+
+def build_three_run_report(root: Path) -> dict:
+    """Shore 70A, 80A and 90A runs (2 cycles each) reported with a simulate --json file."""
+    from rig.report import write_report
+
+    root = Path(root)
+    runs = [make_run(root, f"ramp-{s}", shore=s, seed=i) for i, s in enumerate(SHORE_E)]
+    sim_path = root / "sim70A.json"
+    sim_path.write_text(json.dumps(sim_doc("70A")))
+    html = write_report(runs, out=root / "out" / "report.html", sim=sim_path)
+    return {"root": root, "runs": runs, "sim": sim_path, "html": html}

@@ -47,7 +47,10 @@ def simulator_code_version() -> str:
 
 
 def _design_from_dict(design: dict):
-    from simulator import Design
+    try:
+        from simulator import Design
+    except ImportError:  # the package may not re-export it
+        from simulator.design import Design
 
     if not design:
         return Design()

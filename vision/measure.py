@@ -206,29 +206,28 @@ def detect_markers(gray: np.ndarray, config: AngleConfig, rois=None) -> dict[int
     return found
 
 
+def _tls(p: np.ndarray):
+    c = p.mean(0)
+    q = p - c
+    sxx, syy, sxy = (q[:, 0] ** 2).mean(), (q[:, 1] ** 2).mean(), (q[:, 0] * q[:, 1]).mean()
+    a = 0.5 * math.atan2(2 * sxy, sxx - syy)
+    d = np.array([math.cos(a), math.sin(a)])
+    return c, d, np.array([-d[1], d[0]])
+
+
 def _fit_line(pts: np.ndarray):
     """Total least squares line with one round of outlier rejection.
 
     Returns (point, unit direction, rms residual, inlier fraction)."""
-    keep = np.ones(len(pts), bool)
-    for _ in range(2):
-        p = pts[keep]
-        c = p.mean(0)
-        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-        d = vt[0]
-        nrm = np.array([-d[1], d[0]])
-        res = (pts - c) @ nrm
-        mad = np.median(np.abs(res[keep]))
-        keep = np.abs(res) <= max(4.5 * mad, 0.25)
-        if keep.sum() < 4:
-            keep[:] = True
-            break
-    p = pts[keep]
-    c = p.mean(0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    d = vt[0]
-    nrm = np.array([-d[1], d[0]])
-    rms = float(np.sqrt(np.mean(((p - c) @ nrm) ** 2)))
+    c, d, nrm = _tls(pts)
+    res = (pts - c) @ nrm
+    mad = float(np.median(np.abs(res)))
+    keep = np.abs(res) <= max(4.5 * mad, 0.25)
+    if keep.sum() >= 4:
+        c, d, nrm = _tls(pts[keep])
+    else:
+        keep[:] = True
+    rms = float(np.sqrt(np.mean(((pts[keep] - c) @ nrm) ** 2)))
     return c, d, rms, float(keep.mean())
 
 
@@ -240,110 +239,135 @@ def _intersect(c1, d1, c2, d2):
     return c1 + t[0] * d1
 
 
-def refine_marker(gray: np.ndarray, corners: np.ndarray, config: AngleConfig, mid: int):
-    """Re-measure the four outer edges. Returns (info dict) or (None, reason)."""
-    side = float(np.mean(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)))
+def _tls4(p: np.ndarray, w: np.ndarray):
+    """Weighted total least squares lines for a stack: p (E,N,2), w (E,N) -> c, d, n."""
+    sw = np.maximum(w.sum(1), 1e-9)
+    c = (p * w[..., None]).sum(1) / sw[:, None]
+    q = p - c[:, None, :]
+    sxx = (w * q[..., 0] ** 2).sum(1) / sw
+    syy = (w * q[..., 1] ** 2).sum(1) / sw
+    sxy = (w * q[..., 0] * q[..., 1]).sum(1) / sw
+    a = 0.5 * np.arctan2(2 * sxy, sxx - syy)
+    d = np.stack([np.cos(a), np.sin(a)], 1)
+    n = np.stack([-d[:, 1], d[:, 0]], 1)
+    return c, d, n
+
+
+def refine_marker(
+    gray: np.ndarray,
+    corners: np.ndarray,
+    config: AngleConfig,
+    mid: int,
+    offset=(0.0, 0.0),
+    reach_modules: float = 0.6,
+):
+    """Re-measure the four outer edges. Returns (info dict, None) or (None, reason).
+
+    Each edge is sampled along its normal at ~side/1.5 places; the 50 % crossing between
+    the black border and the white margin is found to sub-pixel, and a straight line is
+    fitted (one round of outlier rejection). corners are in gray's pixel coordinates;
+    gray may be a crop whose top-left is at offset in the full frame (results are in
+    full-frame coordinates, undistorted when config.camera is set)."""
+    corners = np.asarray(corners, float)
+    nxt = np.roll(corners, -1, axis=0)
+    side = float(np.mean(np.linalg.norm(nxt - corners, axis=1)))
     module = side / marker_modules(config.dictionary)
-    reach = float(np.clip(0.6 * module, 2.5, 8.0))
+    reach = float(np.clip(reach_modules * module, 2.5, 12.0))
+    offset = np.asarray(offset, float)
     step = 0.25
     offs = np.arange(-reach, reach + 1e-9, step)
     nsamp = int(np.clip(side / 1.5, 10, 64))
     ts = np.linspace(0.12, 0.88, nsamp)
-    mx, my, bases, normals = [], [], [], []
-    for i in range(4):
-        p0, p1 = corners[i], corners[(i + 1) % 4]
-        d = p1 - p0
-        d = d / np.linalg.norm(d)
-        n = np.array([d[1], -d[0]])  # outward for ArUco's clockwise corner order
-        b = p0[None, :] + ts[:, None] * (p1 - p0)[None, :]
-        pts = b[:, None, :] + offs[None, :, None] * n[None, None, :]
-        mx.append(pts[..., 0])
-        my.append(pts[..., 1])
-        bases.append(b)
-        normals.append(n)
-    mapx = np.concatenate(mx).astype(np.float32)
-    mapy = np.concatenate(my).astype(np.float32)
+    d = nxt - corners
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    nrm = np.stack([d[:, 1], -d[:, 0]], 1)  # outward for ArUco's clockwise corner order
+    bases = corners[:, None, :] + ts[None, :, None] * (nxt - corners)[:, None, :]  # (4,N,2)
+    pts = bases[:, :, None, :] + offs[None, None, :, None] * nrm[:, None, None, :]
+    mapx = pts[..., 0].reshape(4 * nsamp, -1).astype(np.float32)
+    mapy = pts[..., 1].reshape(4 * nsamp, -1).astype(np.float32)
     prof = cv2.remap(gray, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     prof = prof.astype(np.float32)
     k = max(2, len(offs) // 6)
     lo = prof[:, :k].mean(1)
     hi = prof[:, -k:].mean(1)
     contrast = hi - lo
-    good = contrast > config.min_contrast * 0.5
+    rows = np.arange(len(prof))
+    m = len(offs)
 
-    def crossing(level):
-        above = prof >= level[:, None]
-        # first sample at or above the level after which the profile stays mostly above
-        idx = np.argmax(above, axis=1)
-        idx = np.clip(idx, 1, len(offs) - 1)
-        r = np.arange(len(prof))
-        v0 = prof[r, idx - 1]
-        v1 = prof[r, idx]
-        frac = np.clip((level - v0) / np.maximum(v1 - v0, 1e-6), 0, 1)
-        return offs[idx - 1] + frac * step
+    def crossing(frac_level):
+        level = lo + frac_level * contrast
+        idx = np.clip(np.argmax(prof >= level[:, None], axis=1), 1, m - 1)
+        v0 = prof[rows, idx - 1]
+        v1 = prof[rows, idx]
+        f = np.clip((level - v0) / np.maximum(v1 - v0, 1e-6), 0, 1)
+        return offs[idx - 1] + f * step
 
-    e50 = crossing(lo + 0.5 * contrast)
-    e25 = crossing(lo + 0.25 * contrast)
-    e75 = crossing(lo + 0.75 * contrast)
-    width = e75 - e25
-    lines = []
-    rms_all, widths = [], []
-    for i in range(4):
-        sl = slice(i * nsamp, (i + 1) * nsamp)
-        g = good[sl] & (np.abs(e50[sl]) < reach - 0.5)
-        if g.sum() < max(6, nsamp // 2):
-            return None, f"marker {mid}: edge {i} not found (occluded or low contrast)"
-        pts = bases[i][g] + e50[sl][g][:, None] * normals[i][None, :]
-        if config.camera is not None:
-            pts = cv2.undistortPoints(
-                pts.reshape(-1, 1, 2),
-                config.camera.camera_matrix,
-                config.camera.dist_coeffs,
-                P=config.camera.camera_matrix,
-            ).reshape(-1, 2)
-        c, d, rms, inl = _fit_line(pts.astype(np.float64))
-        if inl < 0.7:
-            return None, f"marker {mid}: edge {i} is not straight (occluded or inconsistent)"
-        d0 = corners[(i + 1) % 4] - corners[i]
-        if d @ d0 < 0:
-            d = -d
-        lines.append((c, d))
-        rms_all.append(rms)
-        widths.append(float(np.median(width[sl][g])))
+    e50 = crossing(0.5).reshape(4, nsamp)
+    width = (crossing(0.75) - crossing(0.25)).reshape(4, nsamp)
+    good = (contrast.reshape(4, nsamp) > config.min_contrast * 0.5) & (np.abs(e50) < reach - 0.5)
+    counts = good.sum(1)
+    if counts.min() < max(6, nsamp // 2):
+        i = int(np.argmin(counts))
+        return None, f"marker {mid}: edge {i} not found (occluded or low contrast)"
+    ep = bases + e50[..., None] * nrm[:, None, :] + offset
+    if config.camera is not None:
+        ep = cv2.undistortPoints(
+            ep.reshape(-1, 1, 2),
+            config.camera.camera_matrix,
+            config.camera.dist_coeffs,
+            P=config.camera.camera_matrix,
+        ).reshape(4, nsamp, 2)
+    wgt = good.astype(np.float64)
+    c, dl, nl = _tls4(ep, wgt)
+    res = np.einsum("enk,ek->en", ep - c[:, None, :], nl)
+    absr = np.where(good, np.abs(res), np.nan)
+    mad = np.nanmedian(absr, axis=1)
+    keep = good & (np.abs(res) <= np.maximum(4.5 * mad, 0.25)[:, None])
+    c, dl, nl = _tls4(ep, keep.astype(np.float64))
+    res = np.einsum("enk,ek->en", ep - c[:, None, :], nl)
+    inl = keep.sum(1) / np.maximum(good.sum(1), 1)
+    if inl.min() < 0.7:
+        i = int(np.argmin(inl))
+        return None, f"marker {mid}: edge {i} is not straight (occluded or inconsistent)"
+    rms = np.sqrt((np.where(keep, res, 0) ** 2).sum(1) / np.maximum(keep.sum(1), 1))
+    flip = (dl * d).sum(1) < 0
+    dl[flip] *= -1
     refined = []
     for i in range(4):
-        q = _intersect(*lines[(i - 1) % 4], *lines[i])
+        q = _intersect(c[(i - 1) % 4], dl[(i - 1) % 4], c[i], dl[i])
         if q is None:
             return None, f"marker {mid}: degenerate corners"
         refined.append(q)
     refined = np.array(refined)
-    det_c = corners
+    det_c = corners + offset
     if config.camera is not None:
         det_c = cv2.undistortPoints(
-            corners.reshape(-1, 1, 2),
+            det_c.reshape(-1, 1, 2),
             config.camera.camera_matrix,
             config.camera.dist_coeffs,
             P=config.camera.camera_matrix,
         ).reshape(-1, 2)
     shift = float(np.max(np.linalg.norm(refined - det_c, axis=1)))
-    angles = np.array([math.atan2(d[1], d[0]) - i * math.pi / 2 for i, (_, d) in enumerate(lines)])
+    angles = np.arctan2(dl[:, 1], dl[:, 0]) - np.arange(4) * math.pi / 2
     mean = math.atan2(np.sin(angles).mean(), np.cos(angles).mean())
     spread = float(np.degrees(np.max(np.abs(np.angle(np.exp(1j * (angles - mean)))))))
-    # affine tilt estimate: ratio of the singular values of the quad's two diagonals' frame
     e1 = (refined[1] - refined[0] + refined[2] - refined[3]) / 2
     e2 = (refined[3] - refined[0] + refined[2] - refined[1]) / 2
     sv = np.linalg.svd(np.array([e1, e2]), compute_uv=False)
     tilt = float(np.degrees(np.arccos(np.clip(sv[1] / sv[0], 0, 1))))
+    wsel = np.where(good, width.reshape(4, nsamp), np.nan)
     return {
         "corners": refined,
         "side": float(np.mean(np.linalg.norm(refined - np.roll(refined, -1, 0), axis=1))),
         "angle_img_rad": mean,  # clockwise positive (image y down)
-        "rms": float(max(rms_all)),
-        "width": float(max(widths)),
+        "rms": float(rms.max()),
+        "width": float(np.nanmax(np.nanmedian(wsel, axis=1))),
         "contrast": float(np.median(contrast)),
         "shift": shift,
         "spread": spread,
         "tilt": tilt,
+        "lo": float(np.median(lo)),
+        "hi": float(np.median(hi)),
     }, None
 
 
@@ -363,6 +387,48 @@ def _pose(info: dict, config: AngleConfig):
     return rot, rvec.ravel(), tvec.ravel()
 
 
+def _check(role: str, info: dict, config: AngleConfig) -> str | None:
+    if info["contrast"] < config.min_contrast:
+        return f"{role} marker contrast too low ({info['contrast']:.0f} grey levels)"
+    if info["width"] > config.max_edge_width_px:
+        return (
+            f"{role} marker too blurred: edge width {info['width']:.1f} px"
+            f" > {config.max_edge_width_px:g} px"
+        )
+    if info["rms"] > config.max_edge_rms_px:
+        return f"{role} marker edges not straight (rms {info['rms']:.2f} px): occluded?"
+    if info["shift"] > 2.5 + 0.04 * info["side"]:
+        return f"{role} marker corners inconsistent ({info['shift']:.1f} px)"
+    if info["tilt"] > config.max_tilt_deg:
+        return f"{role} marker too tilted ({info['tilt']:.0f} deg)"
+    if info["spread"] > config.max_edge_spread_deg + info["tilt"] * 0.25:
+        return f"{role} marker edges disagree ({info['spread']:.1f} deg): inconsistent"
+    return None
+
+
+_BITS: dict = {}
+
+
+def verify_id(gray, corners, config: AngleConfig, mid: int, lo: float, hi: float, offset=(0, 0)):
+    """Number of modules (border included) that disagree with marker mid's pattern."""
+    key = (config.dictionary, mid)
+    mods = marker_modules(config.dictionary)
+    if key not in _BITS:
+        img = cv2.aruco.generateImageMarker(
+            aruco_dictionary(config.dictionary), mid, mods, borderBits=1
+        )
+        _BITS[key] = img > 127
+    src = np.array([[0, 0], [mods, 0], [mods, mods], [0, mods]], np.float32)
+    dst = (np.asarray(corners) - np.asarray(offset, float)).astype(np.float32)
+    hmat = cv2.getPerspectiveTransform(src, dst)
+    g = (np.arange(mods) + 0.5).astype(np.float32)
+    gx, gy = np.meshgrid(g, g)
+    pts = cv2.perspectiveTransform(np.stack([gx, gy], -1).reshape(-1, 1, 2), hmat)
+    pts = pts.reshape(mods, mods, 2)
+    vals = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR)
+    return int(np.sum((vals > (lo + hi) / 2) != _BITS[key]))
+
+
 def _aruco(gray: np.ndarray, config: AngleConfig, rois=None) -> AngleResult:
     method = "aruco"
     found = detect_markers(gray, config, rois)
@@ -374,7 +440,6 @@ def _aruco(gray: np.ndarray, config: AngleConfig, rois=None) -> AngleResult:
         if len(found[mid]) > 1:
             return _fail(method, f"{role} marker (id {mid}) seen {len(found[mid])} times")
     infos = {}
-    warnings = []
     for role in ("tip", "base"):
         mid = names[role]
         c = found[mid][0]
@@ -386,29 +451,17 @@ def _aruco(gray: np.ndarray, config: AngleConfig, rois=None) -> AngleResult:
         info, why = refine_marker(gray, c, config, mid)
         if info is None:
             return _fail(method, f"{role} {why}")
-        if info["contrast"] < config.min_contrast:
-            return _fail(
-                method, f"{role} marker contrast too low ({info['contrast']:.0f} grey levels)"
-            )
-        if info["width"] > config.max_edge_width_px:
-            return _fail(
-                method,
-                f"{role} marker too blurred: edge width {info['width']:.1f} px"
-                f" > {config.max_edge_width_px:g} px",
-            )
-        if info["rms"] > config.max_edge_rms_px:
-            return _fail(
-                method, f"{role} marker edges not straight (rms {info['rms']:.2f} px): occluded?"
-            )
-        if info["shift"] > 2.5 + 0.04 * info["side"]:
-            return _fail(method, f"{role} marker corners inconsistent ({info['shift']:.1f} px)")
-        if info["tilt"] > config.max_tilt_deg:
-            return _fail(method, f"{role} marker too tilted ({info['tilt']:.0f} deg)")
-        if info["spread"] > config.max_edge_spread_deg + info["tilt"] * 0.25:
-            return _fail(
-                method, f"{role} marker edges disagree ({info['spread']:.1f} deg): inconsistent"
-            )
+        why = _check(role, info, config)
+        if why:
+            return _fail(method, why)
         infos[role] = info
+    return _assemble(infos, config)
+
+
+def _assemble(infos: dict, config: AngleConfig) -> AngleResult:
+    method = "aruco"
+    names = {"base": config.base_id, "tip": config.tip_id}
+    warnings = []
     ratio = infos["tip"]["side"] / infos["base"]["side"]
     if not (1 / config.max_size_ratio <= ratio <= config.max_size_ratio):
         return _fail(method, f"marker sizes disagree (tip/base = {ratio:.2f})")
@@ -524,33 +577,54 @@ class AngleTracker:
     def reset(self) -> None:
         self.last = {}
 
-    def _rois(self, shape):
-        h, w = shape[:2]
-        rois = []
-        for c in self.last.values():
+    def _track(self, image: np.ndarray) -> AngleResult | None:
+        """Re-measure the markers where they were; None if that does not work cleanly."""
+        cfg = self.config
+        h, w = image.shape[:2]
+        infos = {}
+        names = {"base": cfg.base_id, "tip": cfg.tip_id}
+        for role, c in self.last.items():
             side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
-            pad = side * (0.5 + self.margin)
+            pad = 0.5 * side
             x0 = int(max(c[:, 0].min() - pad, 0))
             y0 = int(max(c[:, 1].min() - pad, 0))
             x1 = int(min(c[:, 0].max() + pad + 1, w))
             y1 = int(min(c[:, 1].max() + pad + 1, h))
-            rois.append((x0, y0, x1, y1))
-        return rois
+            crop = to_gray(np.ascontiguousarray(image[y0:y1, x0:x1]))
+            off = np.array([x0, y0], float)
+            guess = c - off
+            info, _ = refine_marker(crop, guess, cfg, names[role], off)
+            if info is not None and info["shift"] > 0.15 * side / marker_modules(cfg.dictionary):
+                info, _ = refine_marker(crop, info["corners"] - off, cfg, names[role], off)
+            if info is None:
+                return None
+            if _check(role, info, cfg):
+                return None
+            if cfg.camera is None:  # corners are in image pixels: check the identity
+                bad = verify_id(
+                    crop, info["corners"], cfg, names[role], info["lo"], info["hi"], off
+                )
+                if bad:
+                    return None
+            infos[role] = info
+        return _assemble(infos, cfg)
 
     def measure(self, image: np.ndarray) -> AngleResult:
         cfg = self.config
         if cfg.method != "aruco":
             return measure_angle(image, cfg)
-        try:
-            gray = to_gray(image)
-        except ValueError as exc:
-            return _fail(cfg.method, str(exc))
+        if image is None or not isinstance(image, np.ndarray) or image.size == 0:
+            return _fail(cfg.method, "empty image")
         res = None
-        if len(self.last) == 2:
-            res = _aruco(gray, cfg, self._rois(gray.shape))
-            if res.ok:
+        if len(self.last) == 2 and self.config.camera is None:
+            res = self._track(image)
+            if res is not None and res.ok:
                 self.tracked_frames += 1
         if res is None or not res.ok:
+            try:
+                gray = to_gray(image)
+            except ValueError as exc:
+                return _fail(cfg.method, str(exc))
             res = _aruco(gray, cfg)
             self.full_frames += 1
         if res.ok:

@@ -1,0 +1,222 @@
+"""Bending angle without markers: the tube's silhouette.
+
+The silicone tube is segmented against the background (Otsu, or the difference to a
+background frame); the dark covers cut it off at both ends, so its outline is two sides
+and two straight ends with four corners. The ends are fitted as straight lines; the angle
+between them is the rotation of the top cover relative to the bottom one. A constant-
+curvature arc through the two end midpoints gives the curvature (chord and angle) and the
+centerline, and circle fits of the two sides cross-check it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from vision.measure import AngleConfig, AngleResult, _fail, _fit_line, _wrap
+
+TUBE_RADIUS_MM = 15.0
+
+
+def _mask(gray: np.ndarray, config: AngleConfig) -> np.ndarray:
+    if config.background is not None:
+        from vision.measure import to_gray
+
+        bg = to_gray(config.background)
+        if bg.shape != gray.shape:
+            raise ValueError("background frame has a different size")
+        diff = cv2.absdiff(cv2.GaussianBlur(gray, (5, 5), 0), cv2.GaussianBlur(bg, (5, 5), 0))
+        _, m = cv2.threshold(diff, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        # keep only the bright part (the tube and plates), not the dark covers
+        _, bright = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        m = cv2.bitwise_and(m, bright)
+    else:
+        g = cv2.GaussianBlur(gray, (5, 5), 0)
+        if config.silhouette_threshold is not None:
+            _, m = cv2.threshold(g, config.silhouette_threshold, 255, cv2.THRESH_BINARY)
+        else:
+            _, m = cv2.threshold(g, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    return m
+
+
+def _circle_fit(p: np.ndarray):
+    """Algebraic (Kasa) circle fit -> (cx, cy, r) or None."""
+    if len(p) < 5:
+        return None
+    a = np.column_stack([p[:, 0], p[:, 1], np.ones(len(p))])
+    b = (p**2).sum(1)
+    try:
+        sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    except np.linalg.LinAlgError:
+        return None
+    cx, cy = sol[0] / 2, sol[1] / 2
+    r2 = sol[2] + cx * cx + cy * cy
+    if r2 <= 0:
+        return None
+    return cx, cy, math.sqrt(r2)
+
+
+def measure_silhouette(gray: np.ndarray, config: AngleConfig) -> AngleResult:
+    method = "silhouette"
+    try:
+        mask = _mask(gray, config)
+    except ValueError as exc:
+        return _fail(method, str(exc))
+    # work on a downscaled mask for the component search, full resolution for the contour
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n < 2:
+        return _fail(method, "no actuator found against the background")
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    idx = int(np.argmax(areas)) + 1
+    x, y, w, h, area = stats[idx]
+    if area < 0.002 * gray.size:
+        return _fail(method, "actuator silhouette too small")
+    if x == 0 or y == 0 or x + w >= gray.shape[1] or y + h >= gray.shape[0]:
+        return _fail(method, "actuator silhouette touches the image border")
+    sub = (labels[y : y + h, x : x + w] == idx).astype(np.uint8)
+    sub = cv2.copyMakeBorder(sub, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cont = max(contours, key=len).reshape(-1, 2).astype(np.float64) + np.array([x - 1, y - 1])
+    npts = len(cont)
+    if npts < 40:
+        return _fail(method, "actuator outline too short")
+    # width of the tube: twice the largest inscribed radius
+    dist = cv2.distanceTransform(sub, cv2.DIST_L2, 5)
+    width = 2.0 * float(dist.max())
+    k = int(max(4, round(0.12 * width)))
+    prev = cont[(np.arange(npts) - k) % npts]
+    nxt = cont[(np.arange(npts) + k) % npts]
+    v1 = cont - prev
+    v2 = nxt - cont
+    cross = v1[:, 0] * v2[:, 1] - v1[:, 1] * v2[:, 0]
+    dot = (v1 * v2).sum(1)
+    turn = np.degrees(np.arctan2(cross, dot))
+    # findContours traces the outer boundary so convex corners all turn the same way
+    sgn = np.sign(np.sum(turn))
+    t = turn * sgn
+    corners = []
+    order = np.argsort(-t)
+    taken = np.zeros(npts, bool)
+    for i in order:
+        if t[i] < 45:
+            break
+        if taken[i]:
+            continue
+        corners.append(int(i))
+        lo, hi = i - 2 * k, i + 2 * k + 1
+        taken[np.arange(lo, hi) % npts] = True
+    if len(corners) != 4:
+        return _fail(
+            method,
+            f"silhouette has {len(corners)} corners, expected 4 (covers hidden or occluded)",
+        )
+    corners.sort()
+    pieces = []
+    for j in range(4):
+        a, b = corners[j], corners[(j + 1) % 4]
+        ids = np.arange(a, b if b > a else b + npts) % npts
+        pieces.append(ids)
+    lens = [len(p) for p in pieces]
+    pair = 0 if lens[0] + lens[2] < lens[1] + lens[3] else 1
+    ends = [pieces[pair], pieces[pair + 2]]
+    sides = [pieces[1 - pair], pieces[3 - pair]]
+    end_len = [float(np.linalg.norm(cont[e[-1]] - cont[e[0]])) for e in ends]  # corner to corner
+    if min(end_len) < config.min_end_px:
+        return _fail(method, "tube ends too short to fit")
+    if max(end_len) / min(end_len) > 1.35:
+        return _fail(method, "tube ends differ in width (occluded or not a tube)")
+    if min(len(s) for s in sides) < 0.6 * min(end_len):
+        return _fail(method, "tube outline does not look like a bent tube")
+    lines = []
+    for e in ends:
+        m = len(e)
+        trim = max(2, int(0.18 * m))
+        pts = cont[e[trim : m - trim]]
+        c, d, rms, inl = _fit_line(pts)
+        if rms > 1.0 or inl < 0.7:
+            return _fail(method, f"tube end not straight (rms {rms:.2f} px)")
+        lines.append((c, d, rms))
+    # interior reference: midpoint of the two sides' middles
+    mids = [cont[s[len(s) // 2]] for s in sides]
+    interior = (mids[0] + mids[1]) / 2
+    # which end is the base: the lower one in the image
+    bi = 0 if lines[0][0][1] > lines[1][0][1] else 1
+    base, tip = lines[bi], lines[1 - bi]
+
+    def axis(line, inward):
+        c, d, _ = line
+        nrm = np.array([-d[1], d[0]])
+        if (interior - c) @ nrm < 0:
+            nrm = -nrm
+        return nrm if inward else -nrm
+
+    ab = axis(base, True)
+    at = axis(tip, False)
+    img_angle = math.degrees(math.atan2(at[1], at[0]) - math.atan2(ab[1], ab[0]))
+    raw = _wrap(-img_angle)
+    signed = _wrap(raw - config.zero_offset_deg)
+    # constant-curvature arc through the end midpoints
+    pb, pt = base[0], tip[0]
+    chord = float(np.linalg.norm(pt - pb))
+    th = math.radians(raw)
+    kappa_px = 2 * math.sin(abs(th) / 2) / chord if chord > 0 else 0.0
+    px_per_mm = float(np.mean(end_len)) / (2 * TUBE_RADIUS_MM)
+    warnings = []
+    # cross-check: circle fits of the sides
+    if abs(raw) > 15:
+        radii = []
+        for s in sides:
+            m = len(s)
+            fit = _circle_fit(cont[s[int(0.15 * m) : int(0.85 * m)]])
+            if fit:
+                radii.append(fit[2])
+        if len(radii) == 2:
+            k_fit = 2 / sum(radii)
+            if abs(k_fit - kappa_px) > 0.25 * kappa_px:
+                warnings.append(
+                    "side curvature disagrees with the chord: not a constant-curvature arc"
+                )
+    # centerline samples for the overlay: from the base, direction ab (image coords)
+    ss = np.linspace(0, 1, 25)
+    ang_b = math.atan2(ab[1], ab[0])
+    turn_img = math.radians(img_angle)  # image-frame turning (clockwise positive)
+    if abs(turn_img) < 1e-6:
+        cl = pb[None, :] + np.outer(ss * chord, ab)
+    else:
+        length = chord * (abs(turn_img) / 2) / math.sin(abs(turn_img) / 2)
+        kap = turn_img / length
+        u = ss * length
+        cl = np.column_stack(
+            [
+                pb[0] + (np.sin(ang_b + kap * u) - math.sin(ang_b)) / kap,
+                pb[1] - (np.cos(ang_b + kap * u) - math.cos(ang_b)) / kap,
+            ]
+        )
+    miss = float(np.linalg.norm(cl[-1] - pt))
+    if miss > 0.25 * np.mean(end_len):
+        warnings.append(f"constant-curvature arc misses the tip end by {miss:.0f} px")
+    q = float(np.clip(1 - max(base[2], tip[2]), 0, 1)) * float(
+        np.clip(min(end_len) / 80.0, 0, 1) ** 0.5
+    )
+    ends_px = []
+    for line, ln in zip((base, tip), (end_len[bi], end_len[1 - bi])):
+        c, d, _ = line
+        ends_px.append([(c - d * ln / 2).tolist(), (c + d * ln / 2).tolist()])
+    return AngleResult(
+        ok=True,
+        angle_deg=abs(signed),
+        signed_angle_deg=signed,
+        method=method,
+        quality=round(q, 3),
+        raw_signed_angle_deg=raw,
+        px_per_mm=px_per_mm,
+        curvature_per_px=kappa_px,
+        curvature_per_mm=kappa_px * px_per_mm,
+        warnings=warnings,
+        centerline_px=cl.tolist(),
+        ends_px=ends_px,
+    )

@@ -1,0 +1,162 @@
+"""Back ends that expose a valve controller on a pseudo-terminal, for ValveLink.
+
+    backend = start_backend("auto")   # real firmware in simavr if the toolchain is there
+    backend.kind                      # "simavr" | "emulator"
+    backend.port                      # pty path for ValveLink
+    backend.pwm_duty()                # 0..1, the D9 duty the firmware drives
+    backend.set_analog_mV(0, 1000)    # A0 valve monitor (1 = A1 force), millivolts
+    backend.stop()
+
+"simavr" builds firmware/build/softbend.elf and firmware/sim/build/softbend-sim with make
+(incremental) and runs the real ELF paced to the wall clock. "emulator" is rig/emulator.py.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+from rig.errors import RunFailed
+
+FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
+ELF = FIRMWARE_DIR / "build" / "softbend.elf"
+HARNESS = FIRMWARE_DIR / "sim" / "build" / "softbend-sim"
+
+
+def toolchain_missing() -> str | None:
+    """None if the AVR toolchain and simavr are installed, else what is missing."""
+    missing = [
+        t for t in ("avr-gcc", "avr-objcopy", "avr-size", "gcc", "make") if not shutil.which(t)
+    ]
+    if not any(Path(p).exists() for p in _SIMAVR_HEADERS):
+        missing.append("libsimavr-dev")
+    return ", ".join(missing) or None
+
+
+_SIMAVR_HEADERS = ("/usr/include/simavr/sim_avr.h", "/usr/local/include/simavr/sim_avr.h")
+
+
+def build(target: str = "sim", quiet: bool = True) -> subprocess.CompletedProcess:
+    """`make -C firmware TARGET` (incremental); raises RunFailed with make's last lines."""
+    proc = subprocess.run(
+        ["make", "-C", str(FIRMWARE_DIR), target], capture_output=True, text=True, timeout=300
+    )
+    if proc.returncode != 0:
+        tail = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:])
+        raise RunFailed(f"firmware build failed (make {target}): {tail}")
+    return proc
+
+
+class SimavrBackend:
+    kind = "simavr"
+
+    def __init__(self, elf: Path | str = ELF, speed: float = 1.0, build_first: bool = True):
+        if build_first:
+            build("sim")
+        self._lock = threading.Lock()
+        self.proc = subprocess.Popen(
+            [str(HARNESS), str(elf), "--speed", str(speed)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+        )
+        self.port = ""
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith("PTY "):
+                self.port = line.split()[1]
+                break
+        if not self.port:
+            self.stop()
+            raise RunFailed("simavr harness did not report its pseudo-terminal")
+
+    def _ask(self, command: str, expect: str) -> str:
+        with self._lock:
+            if self.proc.poll() is not None:
+                raise RunFailed("simavr harness is not running")
+            self.proc.stdin.write(command + "\n")
+            self.proc.stdin.flush()
+            while True:
+                line = self.proc.stdout.readline()
+                if not line:
+                    raise RunFailed("simavr harness stopped")
+                if line.startswith(expect):
+                    return line
+
+    def pwm_duty(self) -> float:
+        return float(self._ask("P", "PWM ").split()[1])
+
+    def set_analog_mV(self, channel: int, mV: float) -> None:
+        if channel not in (0, 1):
+            raise ValueError("analog channel must be 0 (A0 monitor) or 1 (A1 force)")
+        self._ask(f"A {channel} {int(round(max(0.0, min(5000.0, mV))))}", "OK")
+
+    def sim_time(self) -> dict:
+        """{"sim_s", "wall_s", "lag_s", "resets"} of the paced simulation."""
+        f = self._ask("T", "TIME ").split()
+        return {
+            "sim_s": float(f[1]),
+            "wall_s": float(f[2]),
+            "lag_s": float(f[3]),
+            "resets": int(f[4]),
+        }
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.write("Q\n")
+                self.proc.stdin.flush()
+                self.proc.wait(2)
+            except Exception:
+                self.proc.kill()
+                self.proc.wait(2)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+class EmulatorBackend:
+    kind = "emulator"
+
+    def __init__(self, **kwargs):
+        from rig.emulator import Emulator
+
+        self.emulator = Emulator(**kwargs).start()
+        self.port = self.emulator.port
+
+    def pwm_duty(self) -> float:
+        return self.emulator.pwm_duty()
+
+    def set_analog_mV(self, channel: int, mV: float) -> None:
+        self.emulator.set_analog_mV(channel, mV)
+
+    def stop(self) -> None:
+        self.emulator.stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def start_backend(kind: str = "auto", **kwargs) -> SimavrBackend | EmulatorBackend:
+    """kind "auto" | "simavr" | "emulator"; auto = simavr when the toolchain is installed."""
+    if kind not in ("auto", "simavr", "emulator"):
+        raise ValueError(f"unknown backend {kind!r} (auto, simavr or emulator)")
+    if kind == "emulator" or (kind == "auto" and toolchain_missing()):
+        return EmulatorBackend(**kwargs)
+    if kind == "simavr" and toolchain_missing():
+        raise RunFailed(f"simavr back end needs: {toolchain_missing()} (make setup installs it)")
+    return SimavrBackend(**kwargs)

@@ -1,0 +1,487 @@
+"""ValveLink: the host end of the valve-controller protocol (firmware/PROTOCOL.md) over pyserial.
+
+    with ValveLink("/dev/ttyUSB0") as link:     # waits out the Nano's auto-reset, checks ID
+        link.arm(); link.set_pressure_kPa(12.5)
+        link.latest_telemetry                   # Telemetry | None
+    # leaving the block (normally or by an exception) vents and disarms
+
+A reader thread parses every line, matches replies to the one outstanding request and
+hands telemetry to listeners; a heartbeat thread keeps the firmware's host-silence
+watchdog fed. A request whose reply is corrupt or answered ERR 1 (crc) is sent once
+more. A port that goes away ends the session with LinkError within a second.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+
+from rig.errors import RunFailed
+from rig.protocol import (
+    DEVICE_NAME,
+    PROTOCOL_VERSION,
+    RT_VENT,
+    STATES,
+    Boot,
+    ProtocolError,
+    Reply,
+    Telemetry,
+    encode_request,
+    fault_names,
+    parse_line,
+)
+
+__all__ = ["ValveLink", "Telemetry", "LinkError", "DeviceError"]
+
+
+class LinkError(RunFailed):
+    """The link to the valve controller failed (no device, wrong device, lost, timeout)."""
+
+
+class DeviceError(LinkError):
+    """The device answered ERR."""
+
+    def __init__(self, reply: Reply, request: str):
+        super().__init__(f"device refused {request!r}: ERR {reply.code} {reply.reason}")
+        self.code = reply.code
+        self.reason = reply.reason
+        self.reply = reply
+
+
+def _is_pty(port: str) -> bool:
+    return os.path.realpath(port).startswith("/dev/pts/")
+
+
+class ValveLink:
+    def __init__(
+        self,
+        port: str,
+        baud: int = 115200,
+        *,
+        timeout_s: float = 0.5,
+        reset_wait_s: float | None = None,
+        heartbeat_s: float | None = 0.2,
+        open_now: bool = True,
+    ):
+        self.port = port
+        self.baud = baud
+        self.timeout_s = timeout_s
+        self.reset_wait_s = reset_wait_s
+        self.heartbeat_s = heartbeat_s
+        self.identify: dict = {}
+        self.latest_telemetry: Telemetry | None = None
+        self.last_boot: dict | None = None
+        self.stats = {
+            "frames_corrupt": 0,
+            "telemetry_received": 0,
+            "telemetry_lost": 0,
+            "retries": 0,
+            "boots_seen": 0,
+            "bytes_rx": 0,
+            "bytes_tx": 0,
+        }
+        self._listeners: list[Callable[[Telemetry], None]] = []
+        self._serial = None
+        self._seq = 0
+        self._req_lock = threading.Lock()  # one request in flight
+        self._write_lock = threading.Lock()
+        self._pending: dict | None = None
+        self._dead: LinkError | None = None
+        self._stop = threading.Event()
+        self._boot_event = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._last_tx = 0.0
+        self._last_tseq: int | None = None
+        self._hb_paused = False
+        if open_now:
+            self.open()
+
+    # ---- life cycle ----
+    def open(self) -> ValveLink:
+        import serial  # pyserial; imported here to keep CLI start-up light
+
+        try:
+            self._serial = serial.Serial(
+                self.port, self.baud, timeout=0.05, write_timeout=1.0, exclusive=True
+            )
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise LinkError(f"cannot open {self.port}: {_short(exc)}") from None
+        self._dead = None
+        self._stop.clear()
+        self._boot_event.clear()
+        self._last_tseq = None
+        self._threads = [threading.Thread(target=self._reader, name="valvelink-rx", daemon=True)]
+        self._threads[0].start()
+        wait = self.reset_wait_s
+        if wait is None:
+            wait = 0.0 if _is_pty(self.port) else 2.5  # the bootloader runs after DTR reset
+        if wait > 0:
+            self._boot_event.wait(wait)
+            time.sleep(0.01)
+        try:
+            self._identify()
+        except Exception:
+            self._shutdown()
+            raise
+        if self.heartbeat_s:
+            t = threading.Thread(target=self._heartbeat, name="valvelink-hb", daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def close(self) -> None:
+        """Vent and disarm (best effort), stop the threads, close the port. Idempotent."""
+        if self._serial is None:
+            return
+        if self._dead is None:
+            try:
+                self._write(RT_VENT)
+                self.request("DIS", timeout_s=0.3)
+            except Exception:  # closing must not raise: the port may be gone
+                pass
+        self._shutdown()
+
+    def _shutdown(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            if t is not threading.current_thread():
+                t.join(1.0)
+        self._threads = []
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            except Exception:
+                pass
+        self._serial = None
+
+    def reconnect(self, port: str | None = None) -> ValveLink:
+        """Close (venting if possible) and open again, on the same port or on `port`."""
+        self.close()
+        if port:
+            self.port = port
+        return self.open()
+
+    def __enter__(self) -> ValveLink:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def alive(self) -> bool:
+        return self._serial is not None and self._dead is None
+
+    # ---- threads ----
+    def _reader(self) -> None:
+        buf = bytearray()
+        ser = self._serial
+        while not self._stop.is_set():
+            try:
+                data = ser.read(ser.in_waiting or 1)
+            except Exception as exc:  # SerialException, OSError, TypeError on a closed fd
+                if not self._stop.is_set():
+                    self._die(f"{self.port}: connection lost ({_short(exc)})")
+                return
+            if not data:
+                continue
+            self.stats["bytes_rx"] += len(data)
+            buf += data
+            while True:
+                nl = buf.find(b"\n")
+                if nl < 0:
+                    if len(buf) > 4096:
+                        buf.clear()
+                    break
+                line = bytes(buf[:nl])
+                del buf[: nl + 1]
+                if line.strip():
+                    self._dispatch(line, time.monotonic())
+
+    def _dispatch(self, line: bytes, t: float) -> None:
+        try:
+            msg = parse_line(line)
+        except ProtocolError:
+            self.stats["frames_corrupt"] += 1
+            p = self._pending
+            if p is not None and line.lstrip()[:1] == b"R":
+                p["corrupt"] = True
+                p["event"].set()
+            return
+        if isinstance(msg, Telemetry):
+            msg.t_host_s = t
+            self.stats["telemetry_received"] += 1
+            if self._last_tseq is not None:
+                gap = (msg.seq - self._last_tseq - 1) & 0xFFFF
+                if gap < 0x8000:
+                    self.stats["telemetry_lost"] += gap
+            self._last_tseq = msg.seq
+            self.latest_telemetry = msg
+            for fn in list(self._listeners):
+                try:
+                    fn(msg)
+                except Exception:
+                    pass
+        elif isinstance(msg, Reply):
+            p = self._pending
+            if p is not None and (msg.seq == p["seq"] or msg.seq is None):
+                p["reply"] = msg
+                p["event"].set()
+        elif isinstance(msg, Boot):
+            self.stats["boots_seen"] += 1
+            self.last_boot = msg.fields
+            self._last_tseq = None
+            self._boot_event.set()
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(self.heartbeat_s / 2):
+            if self._dead is not None:
+                return
+            if self._hb_paused or time.monotonic() - self._last_tx < self.heartbeat_s:
+                continue
+            try:
+                self.request("HB")
+            except LinkError:
+                if self._dead is not None:
+                    return
+
+    def pause_heartbeat(self, paused: bool = True) -> None:
+        """Stop (or restart) automatic heartbeats, e.g. to let the device's watchdog trip."""
+        self._hb_paused = paused
+
+    def _die(self, message: str) -> None:
+        self._dead = LinkError(message)
+        p = self._pending
+        if p is not None:
+            p["event"].set()
+
+    # ---- requests ----
+    def _write(self, data: bytes) -> None:
+        if self._serial is None:
+            raise LinkError(f"{self.port}: link is closed")
+        if self._dead is not None:
+            raise self._dead
+        try:
+            with self._write_lock:
+                self._serial.write(data)
+                self._serial.flush()
+        except Exception as exc:
+            self._die(f"{self.port}: connection lost ({_short(exc)})")
+            raise self._dead from None
+        self.stats["bytes_tx"] += len(data)
+        self._last_tx = time.monotonic()
+
+    def write_raw(self, data: bytes) -> None:
+        """Send bytes as they are (console, tests: the real-time vent byte, fuzz)."""
+        self._write(data)
+
+    def request(self, cmd: str, *args, timeout_s: float | None = None) -> Reply:
+        """Send one request, return its OK reply; ERR raises DeviceError. Retries once on CRC."""
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        text = " ".join([cmd, *map(str, args)])
+        with self._req_lock:
+            for attempt in range(2):
+                self._seq = (self._seq + 1) & 0xFFFF
+                data = self._encode(self._seq, cmd, *args)
+                p = {"seq": self._seq, "event": threading.Event(), "reply": None, "corrupt": False}
+                self._pending = p
+                try:
+                    self._write(data)
+                    if not p["event"].wait(timeout_s):
+                        self._vent_on_error()
+                        raise LinkError(
+                            f"{self.port}: no reply to {text!r} within {timeout_s * 1000:.0f} ms"
+                        )
+                finally:
+                    self._pending = None
+                if self._dead is not None:
+                    raise self._dead
+                reply = p["reply"]
+                crc_trouble = p["corrupt"] or (
+                    reply is not None and not reply.ok and reply.code == 1
+                )
+                if crc_trouble and attempt == 0:
+                    self.stats["retries"] += 1
+                    continue
+                if reply is None:
+                    raise LinkError(f"{self.port}: corrupt reply to {text!r} (twice)")
+                if not reply.ok:
+                    raise DeviceError(reply, text)
+                return reply
+        raise AssertionError("unreachable")
+
+    def _encode(self, seq: int, cmd: str, *args) -> bytes:
+        return encode_request(seq, cmd, *args)
+
+    def _vent_on_error(self) -> None:
+        try:
+            self._write(RT_VENT)
+        except Exception:
+            pass
+
+    def _identify(self) -> dict:
+        last: Exception | None = None
+        for _ in range(3):
+            try:
+                reply = self.request("ID")
+                break
+            except DeviceError as exc:
+                last = exc
+            except LinkError as exc:
+                if self._dead is not None:
+                    raise
+                last = exc
+        else:
+            raise LinkError(
+                f"{self.port}: no valid answer to ID ({last}); not a softbend valve controller, "
+                f"wrong baud rate, or still in its bootloader"
+            )
+        f = reply.fields
+        if f.get("dev") != DEVICE_NAME:
+            raise LinkError(f"{self.port}: not a softbend valve controller (ID: {reply.raw!r})")
+        try:
+            proto = int(f.get("proto", "-1"))
+        except ValueError:
+            proto = -1
+        if proto != PROTOCOL_VERSION:
+            raise LinkError(
+                f"{self.port}: firmware speaks protocol {f.get('proto')}, this host speaks "
+                f"{PROTOCOL_VERSION}: flash matching firmware (softbend firmware flash)"
+            )
+        self.identify = {
+            "device": f["dev"],
+            "firmware_version": f.get("fw"),
+            "protocol_version": proto,
+            "build_id": f.get("build"),
+            "reset_cause": f.get("reset"),
+            "pwm_top": int(f.get("top", 0)),
+            "limits": {
+                "max_kPa": float(f.get("max_kPa", "nan")),
+                "trip_kPa": float(f.get("trip_kPa", "nan")),
+                "slew_counts_per_s": int(f.get("slew", 0)),
+                "max_counts": int(f.get("max_c", 0)),
+            },
+            "watchdog_ms": int(f.get("wd_ms", 0)),
+            "calibration_source": f.get("cal"),
+            "port": self.port,
+            "baud": self.baud,
+        }
+        return self.identify
+
+    # ---- commands ----
+    def arm(self) -> None:
+        self.request("ARM")
+
+    def disarm(self) -> None:
+        self.request("DIS")
+
+    def vent(self) -> None:
+        self.request("VENT")
+
+    def vent_now(self) -> None:
+        """The single real-time vent byte (no reply)."""
+        self._write(RT_VENT)
+
+    def clear_fault(self) -> None:
+        self.request("CLR")
+
+    def heartbeat(self) -> int:
+        return int(self.request("HB").fields.get("t", 0))
+
+    def set_counts(self, counts: int) -> int:
+        """Raw valve command in PWM counts (0-4096); above the firmware's max it faults."""
+        return int(self.request("SET", "C", int(counts)).fields["target"])
+
+    def set_pressure_kPa(self, pressure_kPa: float) -> int:
+        """Command a pressure; refused here (not sent) above the device's max_kPa."""
+        limit = self.identify.get("limits", {}).get("max_kPa")
+        if pressure_kPa < 0 or (limit is not None and pressure_kPa > limit + 1e-9):
+            raise LinkError(f"refused: {pressure_kPa} kPa is outside 0..{limit} kPa")
+        return int(self.request("SET", "P", f"{pressure_kPa:.1f}").fields["target"])
+
+    def status(self) -> dict:
+        f = self.request("ST").fields
+        faults = int(f["faults"], 16)
+        return {
+            "state": STATES.get(f["state"], f["state"]),
+            "faults": faults,
+            "fault_names": fault_names(faults),
+            "command_counts": int(f["cmd"]),
+            "target_counts": int(f["target"]),
+            "monitor_counts": int(f["mon"]),
+            "monitor_kPa": float(f["mon_kPa"]),
+            "a1_counts": int(f["a1"]),
+            "t_mcu_ms": int(f["t"]),
+            "watchdog_ms": int(f["wd_ms"]),
+            "stream_hz": int(f["hz"]),
+            "errors": {
+                "crc": int(f["crc"]),
+                "syntax": int(f["syn"]),
+                "overflow": int(f["ovf"]),
+                "unknown": int(f["unk"]),
+                "rt_vents": int(f["rtv"]),
+                "telemetry_dropped": int(f["drop"]),
+            },
+            "reset_cause": f.get("reset"),
+            "calibration_source": f.get("cal"),
+        }
+
+    def set_stream_hz(self, hz: int) -> int:
+        if hz == 0:
+            self._last_tseq = None
+        return int(self.request("STREAM", int(hz)).fields["hz"])
+
+    def add_telemetry_listener(self, fn: Callable[[Telemetry], None]) -> None:
+        self._listeners.append(fn)
+
+    def remove_telemetry_listener(self, fn: Callable[[Telemetry], None]) -> None:
+        if fn in self._listeners:
+            self._listeners.remove(fn)
+
+    def set_watchdog_ms(self, ms: int) -> int:
+        return int(self.request("WD", int(ms)).fields["wd_ms"])
+
+    def limits(self) -> dict:
+        return _limits(self.request("LIM").fields)
+
+    def set_limits(self, max_kPa: float, trip_kPa: float, slew_counts_per_s: int) -> dict:
+        r = self.request("LIM", f"{max_kPa:.1f}", f"{trip_kPa:.1f}", int(slew_counts_per_s))
+        lim = _limits(r.fields)
+        self.identify.setdefault("limits", {}).update(lim)
+        return lim
+
+    def read_calibration(self) -> dict:
+        return _cal(self.request("CAL").fields)
+
+    def write_calibration(self, cal: dict) -> dict:
+        r = self.request("CAL", *(int(cal[k]) for k in ("cz", "cs", "mz", "ms")))
+        return _cal(r.fields)
+
+    def selftest_hardware_watchdog(self, timeout_s: float = 3.0) -> dict:
+        """Let the AVR watchdog reset the MCU (WDT command); return the new identify."""
+        self._boot_event.clear()
+        self.request("WDT")
+        if not self._boot_event.wait(timeout_s):
+            raise LinkError(f"{self.port}: no boot banner within {timeout_s} s after WDT")
+        return self._identify()
+
+
+def _limits(f: dict) -> dict:
+    return {
+        "max_kPa": float(f["max_kPa"]),
+        "trip_kPa": float(f["trip_kPa"]),
+        "slew_counts_per_s": int(f["slew"]),
+        "max_counts": int(f["max_c"]),
+    }
+
+
+def _cal(f: dict) -> dict:
+    out = {k: int(f[k]) for k in ("cz", "cs", "mz", "ms")}
+    out["source"] = f.get("cal")
+    return out
+
+
+def _short(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__

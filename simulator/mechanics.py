@@ -1,0 +1,282 @@
+"""Element mechanics: co-rotational beams, Neo-Hookean membrane, discrete hinges, volume.
+
+Each family has an energy and an analytic gradient written with complex-safe numpy
+operations only (no abs, no norm, no conjugates). The element Hessians (the consistent
+tangents) are the complex-step derivatives of the analytic gradients, which are exact to
+machine precision (Squire and Trapp 1998): K[:, j] = Im(grad(q + i h e_j)) / h.
+
+Rotations. Nodes of beams carry a rotation matrix R; an increment is a spin w applied on
+the left, R <- exp(w^) R. A beam element sees the nodal triads a_i = R_i E (E is the
+element's reference frame: e1 along the chord, e2 in the surface, e3 the surface normal).
+Its strain measures are objective dot products of triads and the chord direction e1:
+
+    u = |x2 - x1| - l0                          axial
+    tw = (a13 . a22 - a12 . a23) / 2            twist (sin of the relative twist)
+    th_iy = a_i3 . e1 ,  th_iz = -a_i2 . e1     end rotations relative to the chord
+
+and the energy is the linear Euler-Bernoulli local element, 1/2 s^T K_l s with EA/l0,
+GJ/l0 and EI/l0 [[4, 2], [2, 4]] for each bending plane (a co-rotational element in the
+sense of Crisfield / Battini-Pacoste: rigid motion removed exactly, small local
+rotations). The Hessian in spin coordinates is the symmetric part of the complex-step
+derivative of the spatial gradient (the antisymmetric rest is the exp-map's first-order
+correction and vanishes from the symmetric Hessian of the pulled-back energy).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+H_CS = 1e-30  # complex step
+
+
+def _dot(a, b):
+    return np.einsum("...i,...i->...", a, b)
+
+
+def _cross(a, b):
+    return np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
+# ----------------------------------------------------------------------------- beams
+def beam_measures(x1, x2, A1, A2, l0):
+    d = x2 - x1
+    ln = np.sqrt(_dot(d, d))
+    e1 = d / ln[..., None]
+    a12, a13 = A1[..., :, 1], A1[..., :, 2]
+    a22, a23 = A2[..., :, 1], A2[..., :, 2]
+    u = ln - l0
+    tw = 0.5 * (_dot(a13, a22) - _dot(a12, a23))
+    t1y = _dot(a13, e1)
+    t1z = -_dot(a12, e1)
+    t2y = _dot(a23, e1)
+    t2z = -_dot(a22, e1)
+    return ln, e1, u, tw, t1y, t1z, t2y, t2z
+
+
+def beam_forces(p, u, tw, t1y, t1z, t2y, t2z):
+    l0 = p["l0"]
+    N = p["EA"] / l0 * u
+    Mt = p["GJ"] / l0 * tw
+    ky = p["EIy"] / l0
+    kz = p["EIz"] / l0
+    M1y = ky * (4 * t1y + 2 * t2y)
+    M2y = ky * (2 * t1y + 4 * t2y)
+    M1z = kz * (4 * t1z + 2 * t2z)
+    M2z = kz * (2 * t1z + 4 * t2z)
+    return N, Mt, M1y, M2y, M1z, M2z
+
+
+def beam_energy(x1, x2, A1, A2, p):
+    _, _, u, tw, t1y, t1z, t2y, t2z = beam_measures(x1, x2, A1, A2, p["l0"])
+    N, Mt, M1y, M2y, M1z, M2z = beam_forces(p, u, tw, t1y, t1z, t2y, t2z)
+    return 0.5 * (N * u + Mt * tw + M1y * t1y + M2y * t2y + M1z * t1z + M2z * t2z)
+
+
+def beam_grad(x1, x2, A1, A2, p):
+    """Gradient (ne, 12) ordered x1, x2, w1, w2 (spins, spatial)."""
+    ln, e1, u, tw, t1y, t1z, t2y, t2z = beam_measures(x1, x2, A1, A2, p["l0"])
+    N, Mt, M1y, M2y, M1z, M2z = beam_forces(p, u, tw, t1y, t1z, t2y, t2z)
+    a12, a13 = A1[..., :, 1], A1[..., :, 2]
+    a22, a23 = A2[..., :, 1], A2[..., :, 2]
+    v = M1y[..., None] * a13 - M1z[..., None] * a12 + M2y[..., None] * a23 - M2z[..., None] * a22
+    gd = N[..., None] * e1 + (v - e1 * _dot(e1, v)[..., None]) / ln[..., None]
+    gt = 0.5 * Mt[..., None] * (_cross(a13, a22) - _cross(a12, a23))
+    gw1 = M1y[..., None] * _cross(a13, e1) + M1z[..., None] * _cross(e1, a12) + gt
+    gw2 = M2y[..., None] * _cross(a23, e1) + M2z[..., None] * _cross(e1, a22) - gt
+    return np.concatenate([-gd, gd, gw1, gw2], axis=-1)
+
+
+_SPIN = np.array(
+    [
+        [[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
+        [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+    ]
+)  # skew(e_j): d(exp(w^) A)/dw_j at w = 0 is _SPIN[j] @ A
+
+
+def beam_hessian(x1, x2, A1, A2, p):
+    """(energy, gradient (ne, 12), Hessian (ne, 12, 12)) at the current state."""
+    ne = len(x1)
+    g0 = beam_grad(x1, x2, A1, A2, p)
+    H = np.empty((ne, 12, 12))
+    x1c, x2c = x1.astype(complex), x2.astype(complex)
+    A1c, A2c = A1.astype(complex), A2.astype(complex)
+    for j in range(12):
+        a, b = divmod(j, 3)
+        if a == 0:
+            y = x1c.copy()
+            y[:, b] += 1j * H_CS
+            g = beam_grad(y, x2c, A1c, A2c, p)
+        elif a == 1:
+            y = x2c.copy()
+            y[:, b] += 1j * H_CS
+            g = beam_grad(x1c, y, A1c, A2c, p)
+        elif a == 2:
+            Ay = A1c + 1j * H_CS * (_SPIN[b] @ A1)
+            g = beam_grad(x1c, x2c, Ay, A2c, p)
+        else:
+            Ay = A2c + 1j * H_CS * (_SPIN[b] @ A2)
+            g = beam_grad(x1c, x2c, A1c, Ay, p)
+        H[:, :, j] = g.imag / H_CS
+    H = 0.5 * (H + np.swapaxes(H, 1, 2))
+    return beam_energy(x1, x2, A1, A2, p), g0, H
+
+
+def beam_strain(x1, x2, A1, A2, p):
+    """Largest fibre strain per element: |axial| + bending at either end."""
+    _, _, u, tw, t1y, t1z, t2y, t2z = beam_measures(x1, x2, A1, A2, p["l0"])
+    l0 = p["l0"]
+    ky1 = (4 * t1y + 2 * t2y) / l0
+    ky2 = (2 * t1y + 4 * t2y) / l0
+    kz1 = (4 * t1z + 2 * t2z) / l0
+    kz2 = (2 * t1z + 4 * t2z) / l0
+    ben = np.maximum(
+        0.5 * p["t"] * np.abs(ky1) + 0.5 * p["b"] * np.abs(kz1),
+        0.5 * p["t"] * np.abs(ky2) + 0.5 * p["b"] * np.abs(kz2),
+    )
+    return np.abs(u / l0) + ben
+
+
+# ----------------------------------------------------------------------------- membrane
+def membrane_setup(X, tris):
+    """Reference inverse shape matrices (nt, 2, 2) and areas of flat triangles."""
+    x1, x2, x3 = X[tris[:, 0]], X[tris[:, 1]], X[tris[:, 2]]
+    E1, E2 = x2 - x1, x3 - x1
+    nrm = np.cross(E1, E2)
+    A0 = 0.5 * np.linalg.norm(nrm, axis=1)
+    t1 = E1 / np.linalg.norm(E1, axis=1)[:, None]
+    nh = nrm / (2 * A0)[:, None]
+    t2 = np.cross(nh, t1)
+    Dm = np.empty((len(tris), 2, 2))
+    Dm[:, 0, 0] = _dot(E1, t1)
+    Dm[:, 0, 1] = _dot(E2, t1)
+    Dm[:, 1, 0] = _dot(E1, t2)
+    Dm[:, 1, 1] = _dot(E2, t2)
+    return np.linalg.inv(Dm), A0
+
+
+def _membrane_C(x1, x2, x3, Dinv):
+    E1, E2 = x2 - x1, x3 - x1
+    F1 = E1 * Dinv[..., 0, 0, None] + E2 * Dinv[..., 1, 0, None]
+    F2 = E1 * Dinv[..., 0, 1, None] + E2 * Dinv[..., 1, 1, None]
+    return F1, F2, _dot(F1, F1), _dot(F2, F2), _dot(F1, F2)
+
+
+def membrane_energy(x1, x2, x3, p):
+    _, _, C11, C22, C12 = _membrane_C(x1, x2, x3, p["Dinv"])
+    c = C11 * C22 - C12 * C12
+    return 0.5 * p["A0"] * p["muT"] * (C11 + C22 + 1.0 / c - 3.0)
+
+
+def membrane_grad(x1, x2, x3, p):
+    Dinv = p["Dinv"]
+    F1, F2, C11, C22, C12 = _membrane_C(x1, x2, x3, Dinv)
+    c = C11 * C22 - C12 * C12
+    k = 0.5 * p["A0"] * p["muT"]
+    c2 = c * c
+    W11 = k * (1 - C22 / c2)
+    W22 = k * (1 - C11 / c2)
+    W12 = k * (2 * C12 / c2)
+    P1 = 2 * W11[..., None] * F1 + W12[..., None] * F2
+    P2 = 2 * W22[..., None] * F2 + W12[..., None] * F1
+    g2 = P1 * Dinv[..., 0, 0, None] + P2 * Dinv[..., 0, 1, None]
+    g3 = P1 * Dinv[..., 1, 0, None] + P2 * Dinv[..., 1, 1, None]
+    return np.concatenate([-(g2 + g3), g2, g3], axis=-1)
+
+
+def membrane_stretch(x1, x2, x3, p):
+    """Largest principal in-plane stretch per triangle."""
+    _, _, C11, C22, C12 = _membrane_C(x1, x2, x3, p["Dinv"])
+    tr = 0.5 * (C11 + C22)
+    disc = np.sqrt(np.maximum(tr * tr - (C11 * C22 - C12 * C12), 0.0))
+    return np.sqrt(tr + disc)
+
+
+# ----------------------------------------------------------------------------- hinges
+def hinge_angle(x0, x1, x2, x3):
+    e = x1 - x0
+    nA = _cross(e, x2 - x0)
+    nB = _cross(x3 - x0, e)
+    L = np.sqrt(_dot(e, e))
+    nn = np.sqrt(_dot(nA, nA) * _dot(nB, nB))
+    cos = _dot(nA, nB) / nn
+    sin = _dot(_cross(nA, nB), e) / (L * nn)
+    return 2.0 * np.arctan(sin / (1.0 + cos))
+
+
+def hinge_energy(x0, x1, x2, x3, p):
+    th = hinge_angle(x0, x1, x2, x3)
+    return p["k"] * (th - p["theta0"]) ** 2
+
+
+def hinge_grad(x0, x1, x2, x3, p):
+    e = x1 - x0
+    L = np.sqrt(_dot(e, e))
+    nA = _cross(e, x2 - x0)
+    nB = _cross(x3 - x0, e)
+    uA = nA / _dot(nA, nA)[..., None]
+    uB = nB / _dot(nB, nB)[..., None]
+    ehat = e / L[..., None]
+    g2 = -L[..., None] * uA
+    g3 = -L[..., None] * uB
+    g0 = -(_dot(x2 - x1, ehat)[..., None] * uA + _dot(x3 - x1, ehat)[..., None] * uB)
+    g1 = _dot(x2 - x0, ehat)[..., None] * uA + _dot(x3 - x0, ehat)[..., None] * uB
+    th = hinge_angle(x0, x1, x2, x3)
+    f = (2.0 * p["k"] * (th - p["theta0"]))[..., None]
+    return np.concatenate([f * g0, f * g1, f * g2, f * g3], axis=-1)
+
+
+# ----------------------------------------------------------------------------- volume
+def volume_energy(x1, x2, x3, p):
+    return _dot(x1, _cross(x2, x3)) / 6.0
+
+
+def volume_grad(x1, x2, x3, p):
+    return np.concatenate([_cross(x2, x3), _cross(x3, x1), _cross(x1, x2)], axis=-1) / 6.0
+
+
+def point_hessian(grad_fn, xs, p):
+    """Complex-step Hessian of a position-only family: xs is a list of (ne, 3) arrays."""
+    nn = len(xs)
+    ne = len(xs[0])
+    H = np.empty((ne, 3 * nn, 3 * nn))
+    xc = [x.astype(complex) for x in xs]
+    for j in range(3 * nn):
+        a, b = divmod(j, 3)
+        y = list(xc)
+        y[a] = xc[a].copy()
+        y[a][:, b] += 1j * H_CS
+        H[:, :, j] = grad_fn(*y, p).imag / H_CS
+    return 0.5 * (H + np.swapaxes(H, 1, 2))
+
+
+# ----------------------------------------------------------------------------- rotations
+def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: exp(w^) for (n, 3) rotation vectors."""
+    th = np.linalg.norm(w, axis=-1)
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th**2 / 6, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th**2 / 24, (1 - np.cos(ths)) / ths**2)
+    W = np.zeros(w.shape[:-1] + (3, 3))
+    W[..., 0, 1], W[..., 0, 2] = -w[..., 2], w[..., 1]
+    W[..., 1, 0], W[..., 1, 2] = w[..., 2], -w[..., 0]
+    W[..., 2, 0], W[..., 2, 1] = -w[..., 1], w[..., 0]
+    Id = np.broadcast_to(np.eye(3), W.shape)
+    return Id + a[..., None, None] * W + b[..., None, None] * (W @ W)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S

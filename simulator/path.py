@@ -1,0 +1,193 @@
+"""The public solves: `solve_path` (angle versus pressure) and `blocking_force`."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from simulator import mechanics as mech
+from simulator.design import Design
+from simulator.geometry import Model, build_model
+from simulator.solver import Problem, State, continuation
+
+DEFAULT_NSUB = 1
+DEFAULT_TUBE_NODES = "junctions"
+
+
+@dataclass
+class PathPoint:
+    pressure_kPa: float
+    angle_deg: float  # top cap relative to bottom: arccos(e_z . R_c e_z)
+    tip_mm: tuple[float, float, float]  # top cap centre
+    volume_mm3: float  # chamber volume (tube + caps)
+    max_stretch: float  # largest principal in-plane stretch of the tube rubber
+    max_beam_strain: float  # largest fibre strain of the cells (axial + bending)
+
+    def to_dict(self) -> dict:
+        return {
+            "pressure_kPa": self.pressure_kPa,
+            "angle_deg": self.angle_deg,
+            "tip_mm": list(self.tip_mm),
+            "volume_mm3": self.volume_mm3,
+            "max_stretch": self.max_stretch,
+            "max_beam_strain": self.max_beam_strain,
+        }
+
+
+@dataclass
+class PathResult:
+    design: Design
+    points: list[PathPoint]
+    converged: bool
+    last_converged_kPa: float
+    reason: str | None
+    dofs: int
+    wall_s: float
+    newton_iterations: int
+    steps: int = 0
+    mesh: dict = field(default_factory=dict)
+    model: Model | None = field(default=None, repr=False)
+    positions: list[np.ndarray] = field(default_factory=list, repr=False)
+
+    def centerline_mm(self, i: int) -> np.ndarray:
+        """(n + 1, 3) deformed centreline at point i: ring centroids at z = j l, then the tip."""
+        m = self.model
+        x = self.positions[i]
+        pts = [x[lv].mean(axis=0) for lv in m.info["rings"]]
+        pts.append(x[m.master])
+        return np.array(pts)
+
+    def to_dict(self) -> dict:
+        return {
+            "design": self.design.to_dict(),
+            "points": [p.to_dict() for p in self.points],
+            "converged": self.converged,
+            "last_converged_kPa": self.last_converged_kPa,
+            "reason": self.reason,
+            "dofs": self.dofs,
+            "wall_s": self.wall_s,
+            "newton_iterations": self.newton_iterations,
+            "steps": self.steps,
+            "mesh": self.mesh,
+        }
+
+
+def _rings(model: Model, design: Design) -> list[np.ndarray]:
+    """Node groups of the full rings of bar ends (z = j l, j = 0..n-1)."""
+    X = model.X
+    nj = model.info["n_junction_nodes"]
+    z = X[:nj, 2]
+    rings = []
+    for j in range(design.n):
+        lv = np.flatnonzero(np.abs(z - j * design.l_mm) < 1e-6)
+        rings.append(lv)
+    return rings
+
+
+def point_of(problem: Problem, s: State, pressure_kPa: float) -> PathPoint:
+    m = problem.model
+    c = m.master
+    cosang = float(np.clip(s.R[c][2, 2], -1.0, 1.0))
+    pts = [s.x[m.tris[:, i]] for i in range(3)]
+    stretch = float(np.max(mech.membrane_stretch(*pts, problem.mem_p))) if len(m.tris) else 1.0
+    bs = problem._beam_state(s)
+    strain = float(np.max(mech.beam_strain(*bs, problem.beam_p))) if len(m.beams) else 0.0
+    return PathPoint(
+        pressure_kPa=float(pressure_kPa),
+        angle_deg=math.degrees(math.acos(cosang)),
+        tip_mm=tuple(float(v) for v in s.x[c]),
+        volume_mm3=problem.volume(s),
+        max_stretch=stretch,
+        max_beam_strain=strain,
+    )
+
+
+def _targets(pressures_kPa: Iterable[float]) -> list[float]:
+    ps = sorted({float(p) for p in pressures_kPa})
+    if not ps:
+        raise ValueError("no pressures given")
+    if ps[0] < 0:
+        raise ValueError(f"pressures must be >= 0 kPa, got {ps[0]:g}")
+    return ps
+
+
+def solve_path(
+    design: Design,
+    pressures_kPa: Iterable[float] = (0, 5, 10, 15, 20, 25, 30),
+    progress: Callable[[float, float], None] | None = None,
+    *,
+    nsub: int = DEFAULT_NSUB,
+    tube_nodes: str = DEFAULT_TUBE_NODES,
+) -> PathResult:
+    """Inflate the actuator through the pressures (kPa) and report each converged point.
+
+    `progress(pressure_kPa, angle_deg)` is called after every converged load step.
+    Not converged is an answer: the points up to the last converged pressure, with
+    `converged=False` and a `reason` (limit point or solver failure)."""
+    t0 = time.perf_counter()
+    targets = _targets(pressures_kPa)
+    model = build_model(design, nsub=nsub, tube_nodes=tube_nodes)
+    model.info["rings"] = _rings(model, design)
+    problem = Problem(model)
+
+    def cb(load, s):
+        if progress is not None:
+            c = model.master
+            progress(load, math.degrees(math.acos(float(np.clip(s.R[c][2, 2], -1, 1)))))
+
+    run = continuation(
+        problem, targets, progress=cb, dp0=min(5.0, max(targets[-1], 1e-9)), unit=" kPa"
+    )
+    points = [point_of(problem, s, p) for p, s in run.states]
+    return PathResult(
+        design=design,
+        points=points,
+        converged=run.converged,
+        last_converged_kPa=float(run.last_load),
+        reason=run.reason,
+        dofs=problem.nred,
+        wall_s=time.perf_counter() - t0,
+        newton_iterations=run.iterations,
+        steps=run.steps,
+        mesh={
+            "nsub": nsub,
+            "tube_nodes": tube_nodes,
+            "nodes": model.n_nodes,
+            "beam_elements": len(model.beams),
+            "triangles": len(model.tris),
+        },
+        model=model,
+        positions=[s.x.copy() for _, s in run.states],
+    )
+
+
+def blocking_force(
+    design: Design,
+    pressures_kPa: Iterable[float],
+    *,
+    nsub: int = DEFAULT_NSUB,
+    tube_nodes: str = DEFAULT_TUBE_NODES,
+) -> list[tuple[float, float]]:
+    """Tip (top cap centre) held where it starts, rotation free: the lateral reaction force.
+
+    Returns (pressure_kPa, force_N) for each converged pressure (force_N is the magnitude
+    of the reaction perpendicular to the tube axis, what a load cell at the tip reads)."""
+    targets = _targets(pressures_kPa)
+    model = build_model(design, nsub=nsub, tube_nodes=tube_nodes)
+    problem = Problem(model, hold_master_translation=True)
+    run = continuation(problem, targets, dp0=min(5.0, max(targets[-1], 1e-9)), unit=" kPa")
+    # reaction: gradient of the potential at the held master translations (slaves included)
+    out = []
+    full = Problem(model)
+    dofs = 6 * model.master + np.arange(3)
+    for p, s in run.states:
+        gfull, _ = full._full(s, p, with_hessian=False)
+        T, _ = full._transform(s, gfull)
+        g = T.T @ gfull
+        f = -g[full.red_of[dofs]]
+        out.append((float(p), float(math.hypot(f[0], f[1]))))
+    return out

@@ -1,0 +1,395 @@
+"""Assembly and Newton-Raphson continuation for a `Model` (see geometry.py).
+
+Total potential: beams + membrane + hinges - P V - f_dead . (x - X), minimised over the
+reduced DOFs (free nodes: 3 translations + 3 spins for beam nodes; the master node of the
+rigid top cap: 6, the slaves x_s = x_c + R_c (X_s - X_c) eliminated by a transformation
+whose second-order term enters the tangent). The -P V potential is the follower pressure
+on the closed surface (tube + caps) in conservative form, so the tangent is symmetric.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from simulator import mechanics as mech
+from simulator.geometry import Model
+
+
+class SolveFailed(RuntimeError):
+    pass
+
+
+@dataclass
+class State:
+    x: np.ndarray  # (N, 3)
+    R: np.ndarray  # (N, 3, 3)
+
+    def copy(self) -> State:
+        return State(self.x.copy(), self.R.copy())
+
+
+def _dof_idx(nodes: np.ndarray, rot: bool = False) -> np.ndarray:
+    """Full DOF indices (ne, 3 * k) of a (ne, k) node array: translations (or spins)."""
+    off = 3 if rot else 0
+    return (6 * nodes[..., None] + off + np.arange(3)).reshape(len(nodes), -1)
+
+
+class Problem:
+    """One model with its supports and loads; evaluates energy, gradient and tangent."""
+
+    def __init__(
+        self,
+        model: Model,
+        *,
+        hold_master_translation: bool = False,
+        held_dofs: np.ndarray | None = None,
+        f_dead: np.ndarray | None = None,
+        pressure_per_load: float = 1e-3,
+    ) -> None:
+        m = self.model = model
+        N = m.n_nodes
+        self.N = N
+        self.nfull = 6 * N
+        self.pressure_per_load = pressure_per_load  # MPa per unit load parameter (kPa)
+        self.f_dead = np.zeros(self.nfull) if f_dead is None else np.asarray(f_dead, float)
+        has_rot = m.has_rot.copy()
+        slave = np.zeros(N, bool)
+        if m.master is not None:
+            slave[m.slaves] = True
+            has_rot[m.master] = True
+        self.has_rot = has_rot
+        self.slave = slave
+        free = np.zeros(self.nfull, bool)
+        node_free = ~m.fixed & ~slave
+        for a in range(3):
+            free[6 * np.flatnonzero(node_free) + a] = True
+            free[6 * np.flatnonzero(node_free & has_rot) + 3 + a] = True
+        if hold_master_translation and m.master is not None:
+            free[6 * m.master + np.arange(3)] = False
+        if held_dofs is not None:
+            free &= ~np.asarray(held_dofs, bool)
+        self.free = free
+        self.red_of = -np.ones(self.nfull, np.int64)
+        self.red_of[free] = np.arange(free.sum())
+        self.nred = int(free.sum())
+        # element data
+        b = m.beams
+        self.beam_p = {
+            "l0": m.beam_l0,
+            "EA": m.EA,
+            "GJ": m.GJ,
+            "EIy": m.EIy,
+            "EIz": m.EIz,
+            "b": m.beam_b,
+            "t": m.beam_t,
+        }
+        Dinv, A0 = mech.membrane_setup(m.X, m.tris)
+        self.mem_p = {"Dinv": Dinv, "A0": A0, "muT": m.muT}
+        X = m.X
+        self.hinge_p = {
+            "k": m.hinge_k,
+            "theta0": mech.hinge_angle(*(X[m.hinges[:, i]] for i in range(4))),
+        }
+        self.fam_idx = [
+            np.concatenate([_dof_idx(b), _dof_idx(b, rot=True)], axis=1),
+            _dof_idx(m.tris),
+            _dof_idx(m.hinges),
+            _dof_idx(m.vol_tris),
+        ]
+        rows = [np.repeat(ix, ix.shape[1], axis=1).ravel() for ix in self.fam_idx]
+        cols = [np.tile(ix, (1, ix.shape[1])).ravel() for ix in self.fam_idx]
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        # fixed sparsity pattern of the full tangent: sum duplicates once, reuse the map
+        key = rows * self.nfull + cols
+        uniq, inv = np.unique(key, return_inverse=True)
+        self._pat_inv = inv
+        self._pat_rows = uniq // self.nfull
+        self._pat_cols = uniq % self.nfull
+        self._nnz = len(uniq)
+        self.n_iterations = 0
+
+    # ------------------------------------------------------------------ state
+    def reference(self) -> State:
+        N = self.N
+        return State(self.model.X.copy(), np.broadcast_to(np.eye(3), (N, 3, 3)).copy())
+
+    def _beam_state(self, s: State):
+        b = self.model.beams
+        F = self.model.beam_frame
+        return s.x[b[:, 0]], s.x[b[:, 1]], s.R[b[:, 0]] @ F, s.R[b[:, 1]] @ F
+
+    def _pts(self, s: State, elems: np.ndarray):
+        return [s.x[elems[:, i]] for i in range(elems.shape[1])]
+
+    def volume(self, s: State) -> float:
+        return float(np.sum(mech.volume_energy(*self._pts(s, self.model.vol_tris), None)))
+
+    def energy(self, s: State, load: float) -> float:
+        m = self.model
+        P = load * self.pressure_per_load
+        e = np.sum(mech.beam_energy(*self._beam_state(s), self.beam_p))
+        e += np.sum(mech.membrane_energy(*self._pts(s, m.tris), self.mem_p))
+        if len(m.hinges):
+            e += np.sum(mech.hinge_energy(*self._pts(s, m.hinges), self.hinge_p))
+        if P:
+            e -= P * self.volume(s)
+        if load and self.f_dead.any():
+            e -= load * np.dot(
+                self.f_dead[: self.nfull].reshape(-1, 6)[:, :3].ravel(), (s.x - m.X).ravel()
+            )
+        return float(e)
+
+    def _full(self, s: State, load: float, with_hessian: bool = True):
+        m = self.model
+        P = load * self.pressure_per_load
+        bs = self._beam_state(s)
+        out_g, out_H = [], []
+        if with_hessian:
+            _, g, H = mech.beam_hessian(*bs, self.beam_p)
+        else:
+            g, H = mech.beam_grad(*bs, self.beam_p), None
+        out_g.append(g)
+        out_H.append(H)
+        for fam, grad_fn, p, scale in (
+            (m.tris, mech.membrane_grad, self.mem_p, 1.0),
+            (m.hinges, mech.hinge_grad, self.hinge_p, 1.0),
+            (m.vol_tris, mech.volume_grad, None, -P),
+        ):
+            xs = self._pts(s, fam)
+            if scale == 0.0 or len(fam) == 0:
+                out_g.append(np.zeros((len(fam), 3 * fam.shape[1])))
+                out_H.append(np.zeros((len(fam), 3 * fam.shape[1], 3 * fam.shape[1])))
+                continue
+            out_g.append(scale * grad_fn(*xs, p))
+            out_H.append(scale * mech.point_hessian(grad_fn, xs, p) if with_hessian else None)
+        gfull = np.zeros(self.nfull)
+        self._ext_norm = np.linalg.norm(out_g[3]) * 3.0 + abs(load) * np.linalg.norm(self.f_dead)
+        for ix, g in zip(self.fam_idx, out_g):
+            gfull += np.bincount(ix.ravel(), weights=g.ravel(), minlength=self.nfull)
+        if load and self.f_dead.any():
+            gfull -= load * self.f_dead
+        K = None
+        if with_hessian:
+            vals = np.concatenate([H.ravel() for H in out_H])
+            data = np.bincount(self._pat_inv, weights=vals, minlength=self._nnz)
+            K = sp.csr_matrix((data, (self._pat_rows, self._pat_cols)), shape=(self.nfull,) * 2)
+        return gfull, K
+
+    def _transform(self, s: State, gfull: np.ndarray):
+        """T (nfull x nred) and the master's second-order term."""
+        m = self.model
+        rows = np.flatnonzero(self.free)
+        cols = self.red_of[rows]
+        vals = np.ones(len(rows))
+        G = None
+        if m.master is not None and len(m.slaves):
+            c = m.master
+            sl = m.slaves
+            r = s.x[sl] - s.x[c]
+            ct = self.red_of[6 * c + np.arange(3)]
+            cr = self.red_of[6 * c + 3 + np.arange(3)]
+            rr, cc, vv = [rows], [cols], [vals]
+            if ct[0] >= 0:
+                for a in range(3):
+                    rr.append(6 * sl + a)
+                    cc.append(np.full(len(sl), ct[a]))
+                    vv.append(np.ones(len(sl)))
+            S = mech.skew(r)
+            for a in range(3):
+                for b in range(3):
+                    rr.append(6 * sl + a)
+                    cc.append(np.full(len(sl), cr[b]))
+                    vv.append(-S[:, a, b])
+            rot = sl[self.has_rot[sl]]
+            for a in range(3):
+                rr.append(6 * rot + 3 + a)
+                cc.append(np.full(len(rot), cr[a]))
+                vv.append(np.ones(len(rot)))
+            rows, cols, vals = np.concatenate(rr), np.concatenate(cc), np.concatenate(vv)
+            f = gfull.reshape(-1, 6)[sl, :3]
+            G = 0.5 * (np.einsum("si,sj->ij", f, r) + np.einsum("si,sj->ij", r, f))
+            G -= np.einsum("si,si->", f, r) * np.eye(3)
+            G = (cr, G)
+        T = sp.csr_matrix((vals, (rows, cols)), shape=(self.nfull, self.nred))
+        return T, G
+
+    def assemble(self, s: State, load: float, with_hessian: bool = True):
+        gfull, Kfull = self._full(s, load, with_hessian)
+        T, G = self._transform(s, gfull)
+        g = T.T @ gfull
+        if not with_hessian:
+            return g, None
+        K = (T.T @ Kfull @ T).tocsc()
+        if G is not None:
+            cr, Gm = G
+            K = K + sp.csc_matrix((Gm.ravel(), (np.repeat(cr, 3), np.tile(cr, 3))), shape=K.shape)
+        return g, K
+
+    def reaction(self, s: State, load: float, nodes_dofs: np.ndarray) -> np.ndarray:
+        """Generalised forces (gradient of the potential) at given full DOFs."""
+        gfull, _ = self._full(s, load, with_hessian=False)
+        return gfull[nodes_dofs]
+
+    # ------------------------------------------------------------------ updates
+    def apply(self, s: State, d: np.ndarray, alpha: float = 1.0) -> State:
+        m = self.model
+        t = s.copy()
+        inc = np.zeros(self.nfull)
+        inc[self.free] = alpha * d
+        inc = inc.reshape(-1, 6)
+        t.x += inc[:, :3]
+        rotn = np.flatnonzero(np.any(inc[:, 3:] != 0, axis=1))
+        if len(rotn):
+            t.R[rotn] = mech.rotvec_to_matrix(inc[rotn, 3:]) @ t.R[rotn]
+        if m.master is not None and len(m.slaves):
+            c, sl = m.master, m.slaves
+            t.x[sl] = t.x[c] + (t.R[c] @ (m.X[sl] - m.X[c]).T).T
+            t.R[sl] = t.R[c]
+        return t
+
+    # ------------------------------------------------------------------ Newton
+    def newton(self, s: State, load: float, maxit: int = 25, rtol: float = 1e-9):
+        """Returns (state, converged, iterations, message)."""
+        scale = None
+        for it in range(1, maxit + 1):
+            g, K = self.assemble(s, load)
+            if scale is None:
+                scale = 1e-3 + self._ext_norm
+            rn = np.linalg.norm(g)
+            if not np.isfinite(rn):
+                return s, False, it, "residual not finite"
+            if rn <= rtol * scale:
+                self.n_iterations += it - 1
+                return s, True, it - 1, "converged"
+            try:
+                lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A")
+                d = -lu.solve(g)
+            except RuntimeError as exc:
+                return s, False, it, f"singular tangent ({exc})"
+            if not np.all(np.isfinite(d)):
+                return s, False, it, "singular tangent"
+            # limit the step: translations to R/4, spins to 0.5 rad
+            dd = np.zeros(self.nfull)
+            dd[self.free] = d
+            dd = dd.reshape(-1, 6)
+            big_t = np.max(np.abs(dd[:, :3])) / (0.25 * self._length_scale())
+            big_r = np.max(np.abs(dd[:, 3:])) / 0.5
+            alpha = 1.0 / max(1.0, big_t, big_r)
+            slope = float(g @ d)
+            e0 = self.energy(s, load)
+            if slope < 0 and rn > 1e-4 * scale:
+                for _ in range(8):
+                    t = self.apply(s, d, alpha)
+                    e1 = self.energy(t, load)
+                    if e1 <= e0 + 1e-4 * alpha * slope:
+                        break
+                    alpha *= 0.5
+            else:
+                t = self.apply(s, d, alpha)
+            s = t
+        self.n_iterations += maxit
+        return s, False, maxit, f"Newton did not converge in {maxit} iterations"
+
+    def _length_scale(self) -> float:
+        X = self.model.X
+        return float(np.max(np.ptp(X, axis=0)))
+
+    def lowest_eigenvalue(self, s: State, load: float) -> float:
+        _, K = self.assemble(s, load)
+        try:
+            vals = spla.eigsh(K, k=1, sigma=0, which="LM", return_eigenvectors=False)
+            return float(vals[0])
+        except Exception:  # noqa: BLE001 - a diagnostic only
+            return float("nan")
+
+
+@dataclass
+class Continuation:
+    """The result of stepping a load parameter through a list of targets."""
+
+    states: list[tuple[float, State]] = field(default_factory=list)  # (load, state) at targets
+    converged: bool = True
+    reason: str | None = None
+    last_load: float = 0.0
+    iterations: int = 0
+    steps: int = 0
+    wall_s: float = 0.0
+
+
+def continuation(
+    problem: Problem,
+    targets: list[float],
+    *,
+    state: State | None = None,
+    dp0: float | None = None,
+    dp_min: float | None = None,
+    progress=None,
+    limit_check: bool = True,
+    unit: str = "",
+) -> Continuation:
+    """Load control with adaptive steps, landing exactly on each target."""
+    t0 = time.perf_counter()
+    out = Continuation()
+    s = problem.reference() if state is None else state
+    targets = sorted(float(t) for t in targets)
+    top = max(targets + [0.0])
+    load = 0.0
+    dp = dp0 if dp0 is not None else max(top / 6.0, 1e-12)
+    dp_min = dp_min if dp_min is not None else max(top * 1e-4, 1e-12)
+    it_total = 0
+    ti = 0
+    while ti < len(targets) and targets[ti] <= 0.0:
+        out.states.append((targets[ti], s.copy()))
+        ti += 1
+    fail_msg = None
+    while ti < len(targets):
+        nxt = targets[ti]
+        trial = min(load + dp, nxt)
+        if nxt - trial < 0.05 * dp:
+            trial = nxt
+        t, ok, its, msg = problem.newton(s, trial)
+        it_total += its
+        if ok:
+            s, load = t, trial
+            out.steps += 1
+            if progress:
+                progress(load, s)
+            if its <= 4:
+                dp *= 1.6
+            elif its > 10:
+                dp *= 0.6
+            if abs(load - nxt) < 1e-12 * max(1.0, abs(nxt)):
+                out.states.append((nxt, s.copy()))
+                ti += 1
+        else:
+            fail_msg = msg
+            dp *= 0.4
+            if dp < dp_min:
+                out.converged = False
+                break
+    out.last_load = load
+    out.iterations = it_total
+    if not out.converged:
+        reason = (
+            f"no converged equilibrium beyond {load:.4g}{unit} (last Newton failure: {fail_msg})"
+        )
+        if limit_check:
+            lam = problem.lowest_eigenvalue(s, load)
+            lam0 = problem.lowest_eigenvalue(problem.reference(), 0.0)
+            ratio = lam / lam0 if lam0 else float("nan")
+            if np.isfinite(ratio) and ratio < 0.05:
+                reason = (
+                    f"limit point near {load:.4g}{unit}: the tangent stiffness has nearly vanished "
+                    f"(lowest eigenvalue {ratio:.2g} of its unloaded value); no equilibrium "
+                    "above this load under load control"
+                )
+            else:
+                reason += f"; tangent still stiff (lowest eigenvalue ratio {ratio:.2g})"
+        out.reason = reason
+    out.wall_s = time.perf_counter() - t0
+    return out

@@ -320,8 +320,7 @@ def refine_marker(
     wgt = good.astype(np.float64)
     c, dl, nl = _tls4(ep, wgt)
     res = np.einsum("enk,ek->en", ep - c[:, None, :], nl)
-    absr = np.where(good, np.abs(res), np.nan)
-    mad = np.nanmedian(absr, axis=1)
+    mad = np.array([np.median(np.abs(res[i][good[i]])) for i in range(4)])
     keep = good & (np.abs(res) <= np.maximum(4.5 * mad, 0.25)[:, None])
     c, dl, nl = _tls4(ep, keep.astype(np.float64))
     res = np.einsum("enk,ek->en", ep - c[:, None, :], nl)
@@ -355,13 +354,13 @@ def refine_marker(
     e2 = (refined[3] - refined[0] + refined[2] - refined[1]) / 2
     sv = np.linalg.svd(np.array([e1, e2]), compute_uv=False)
     tilt = float(np.degrees(np.arccos(np.clip(sv[1] / sv[0], 0, 1))))
-    wsel = np.where(good, width.reshape(4, nsamp), np.nan)
+    wmed = max(float(np.median(width[i][good[i]])) for i in range(4))
     return {
         "corners": refined,
         "side": float(np.mean(np.linalg.norm(refined - np.roll(refined, -1, 0), axis=1))),
         "angle_img_rad": mean,  # clockwise positive (image y down)
         "rms": float(rms.max()),
-        "width": float(np.nanmax(np.nanmedian(wsel, axis=1))),
+        "width": wmed,
         "contrast": float(np.median(contrast)),
         "shift": shift,
         "spread": spread,

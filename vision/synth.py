@@ -698,3 +698,82 @@ def fit_camera(
         center_mm=((x0 + x1) / 2, (z0 + z1) / 2),
         **kw,
     )
+
+
+# ----------------------------------------------------------------------------------------
+# calibration boards
+
+
+def board_pose(rng: np.random.Generator, camera: CameraModel, board_mm: tuple[float, float]):
+    """A random, well-spread pose (rvec, tvec in mm) of a board seen by camera."""
+    rx, ry, rz = rng.uniform(-35, 35), rng.uniform(-35, 35), rng.uniform(-20, 20)
+    rot = (
+        cv2.Rodrigues(np.array([math.radians(rx), 0, 0]))[0]
+        @ cv2.Rodrigues(np.array([0, math.radians(ry), 0]))[0]
+        @ cv2.Rodrigues(np.array([0, 0, math.radians(rz)]))[0]
+    )
+    f = camera.focal_px
+    fill = rng.uniform(0.45, 0.75)
+    z = f * board_mm[0] / (fill * camera.width)
+    # aim the board centre somewhere in the central 60 % of the image
+    u = rng.uniform(0.2, 0.8) * camera.width
+    v = rng.uniform(0.2, 0.8) * camera.height
+    k = camera.camera_matrix()
+    ray = np.array([(u - k[0, 2]) / f, (v - k[1, 2]) / f, 1.0])
+    centre = ray * z
+    t = centre - rot @ np.array([board_mm[0] / 2, board_mm[1] / 2, 0.0])
+    return cv2.Rodrigues(rot)[0].ravel(), t
+
+
+def render_board(
+    board,
+    camera: CameraModel,
+    rvec,
+    tvec,
+    seed: int = 0,
+    noise: float = 2.0,
+    blur_px: float = 0.6,
+    px_per_square: int = 60,
+) -> np.ndarray:
+    """Grey image of an OpenCV calibration board (a cv2.aruco.CharucoBoard, or
+    ("chessboard", (cols, rows), square_mm)) at pose rvec/tvec (board frame, mm)."""
+    if isinstance(board, tuple) and board[0] == "chessboard":
+        cols, rows = board[1]
+        sq = float(board[2])
+        tex = np.kron(
+            (np.indices((rows, cols)).sum(0) % 2 == 0).astype(np.uint8) * 255,
+            np.ones((px_per_square, px_per_square), np.uint8),
+        )
+        size_mm = (cols * sq, rows * sq)
+    else:
+        cols, rows = board.getChessboardSize()
+        sq = float(board.getSquareLength())
+        tex = board.generateImage((cols * px_per_square, rows * px_per_square), marginSize=0)
+        size_mm = (cols * sq, rows * sq)
+    tex = cv2.copyMakeBorder(tex, 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=255)
+    th, tw = tex.shape
+    s = size_mm[0] / (cols * px_per_square)
+    # texture pixel (u, v) -> board mm ((u - 40 + 0.5) s, (v - 40 + 0.5) s)
+    smat = np.array([[s, 0, (0.5 - 40) * s], [0, s, (0.5 - 40) * s], [0, 0, 1]])
+    rot = cv2.Rodrigues(np.asarray(rvec, float))[0]
+    k = camera.camera_matrix()
+    hmat = k @ np.column_stack([rot[:, 0], rot[:, 1], np.asarray(tvec, float)]) @ smat
+    ideal = np.full((camera.height, camera.width), 90, np.uint8)
+    warped = cv2.warpPerspective(tex, hmat, (camera.width, camera.height), flags=cv2.INTER_LINEAR)
+    cover = cv2.warpPerspective(
+        np.full((th, tw), 255, np.uint8), hmat, (camera.width, camera.height)
+    )
+    ideal = np.where(cover > 127, warped, ideal).astype(np.uint8)
+    img = ideal
+    if np.any(camera.dist_coeffs() != 0):
+        mx, my = _distortion_maps(camera)
+        img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    if blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    if noise > 0:
+        rng = np.random.default_rng(seed)
+        bank = _noise_bank(camera.height, camera.width)
+        oy, ox = (int(v) for v in rng.integers(0, 64, 2))
+        nz = (bank[oy : oy + camera.height, ox : ox + camera.width] * float(noise)).astype(np.int16)
+        img = cv2.add(img, nz, dtype=cv2.CV_8U)
+    return img

@@ -103,29 +103,23 @@ _SPIN = np.array(
 
 
 def beam_hessian(x1, x2, A1, A2, p):
-    """(energy, gradient (ne, 12), Hessian (ne, 12, 12)) at the current state."""
+    """(energy, gradient (ne, 12), Hessian (ne, 12, 12)) at the current state.
+
+    All 12 complex-step directions are evaluated in one batched call."""
     ne = len(x1)
     g0 = beam_grad(x1, x2, A1, A2, p)
-    H = np.empty((ne, 12, 12))
-    x1c, x2c = x1.astype(complex), x2.astype(complex)
-    A1c, A2c = A1.astype(complex), A2.astype(complex)
-    for j in range(12):
-        a, b = divmod(j, 3)
-        if a == 0:
-            y = x1c.copy()
-            y[:, b] += 1j * H_CS
-            g = beam_grad(y, x2c, A1c, A2c, p)
-        elif a == 1:
-            y = x2c.copy()
-            y[:, b] += 1j * H_CS
-            g = beam_grad(x1c, y, A1c, A2c, p)
-        elif a == 2:
-            Ay = A1c + 1j * H_CS * (_SPIN[b] @ A1)
-            g = beam_grad(x1c, x2c, Ay, A2c, p)
-        else:
-            Ay = A2c + 1j * H_CS * (_SPIN[b] @ A2)
-            g = beam_grad(x1c, x2c, A1c, Ay, p)
-        H[:, :, j] = g.imag / H_CS
+    X1 = np.broadcast_to(x1, (12, ne, 3)).astype(complex)
+    X2 = np.broadcast_to(x2, (12, ne, 3)).astype(complex)
+    B1 = np.broadcast_to(A1, (12, ne, 3, 3)).astype(complex)
+    B2 = np.broadcast_to(A2, (12, ne, 3, 3)).astype(complex)
+    ih = 1j * H_CS
+    for b in range(3):
+        X1[b, :, b] += ih
+        X2[3 + b, :, b] += ih
+        B1[6 + b] += ih * (_SPIN[b] @ A1)
+        B2[9 + b] += ih * (_SPIN[b] @ A2)
+    G = beam_grad(X1, X2, B1, B2, p).imag / H_CS  # (12, ne, 12): G[j, e, i] = d g_i / d q_j
+    H = np.transpose(G, (1, 2, 0))
     H = 0.5 * (H + np.swapaxes(H, 1, 2))
     return beam_energy(x1, x2, A1, A2, p), g0, H
 
@@ -244,17 +238,18 @@ def volume_grad(x1, x2, x3, p):
 
 
 def point_hessian(grad_fn, xs, p):
-    """Complex-step Hessian of a position-only family: xs is a list of (ne, 3) arrays."""
+    """Complex-step Hessian of a position-only family: xs is a list of (ne, 3) arrays.
+
+    All 3 nn directions are evaluated in one batched call."""
     nn = len(xs)
     ne = len(xs[0])
-    H = np.empty((ne, 3 * nn, 3 * nn))
-    xc = [x.astype(complex) for x in xs]
-    for j in range(3 * nn):
+    nd = 3 * nn
+    Y = [np.broadcast_to(x, (nd, ne, 3)).astype(complex) for x in xs]
+    for j in range(nd):
         a, b = divmod(j, 3)
-        y = list(xc)
-        y[a] = xc[a].copy()
-        y[a][:, b] += 1j * H_CS
-        H[:, :, j] = grad_fn(*y, p).imag / H_CS
+        Y[a][j, :, b] += 1j * H_CS
+    G = grad_fn(*Y, p).imag / H_CS  # (nd, ne, nd)
+    H = np.transpose(G, (1, 2, 0))
     return 0.5 * (H + np.swapaxes(H, 1, 2))
 
 
@@ -272,6 +267,18 @@ def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
     W[..., 2, 0], W[..., 2, 1] = -w[..., 1], w[..., 0]
     Id = np.broadcast_to(np.eye(3), W.shape)
     return Id + a[..., None, None] * W + b[..., None, None] * (W @ W)
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """log map of (n, 3, 3) rotation matrices (angles below pi)."""
+    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    th = np.arccos(c)
+    v = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
+    )
+    sth = np.sin(th)
+    f = np.where(th < 1e-6, 0.5 + th**2 / 12, th / (2 * np.where(th < 1e-6, 1.0, sth)))
+    return f[..., None] * v
 
 
 def skew(v: np.ndarray) -> np.ndarray:

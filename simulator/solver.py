@@ -24,6 +24,16 @@ class SolveFailed(RuntimeError):
     pass
 
 
+def factorize(K):
+    """Sparse LU of the symmetric tangent (symmetric ordering, diagonal pivots first)."""
+    return spla.splu(
+        K,
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.01,
+        options={"SymmetricMode": True},
+    )
+
+
 @dataclass
 class State:
     x: np.ndarray  # (N, 3)
@@ -252,6 +262,13 @@ class Problem:
             t.R[sl] = t.R[c]
         return t
 
+    def secant(self, s_old: State, s_new: State) -> np.ndarray:
+        """Reduced increment that took s_old to s_new (translations, spins)."""
+        dx = s_new.x - s_old.x
+        w = mech.matrix_to_rotvec(s_new.R @ np.swapaxes(s_old.R, 1, 2))
+        full = np.concatenate([dx, w], axis=1).ravel()
+        return full[self.free]
+
     # ------------------------------------------------------------------ Newton
     def newton(self, s: State, load: float, maxit: int = 25, rtol: float = 1e-9):
         """Returns (state, converged, iterations, message)."""
@@ -267,7 +284,7 @@ class Problem:
                 self.n_iterations += it - 1
                 return s, True, it - 1, "converged"
             try:
-                lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A")
+                lu = factorize(K)
                 d = -lu.solve(g)
             except RuntimeError as exc:
                 return s, False, it, f"singular tangent ({exc})"
@@ -347,14 +364,23 @@ def continuation(
         out.states.append((targets[ti], s.copy()))
         ti += 1
     fail_msg = None
+    prev: tuple[float, State] | None = None
     while ti < len(targets):
         nxt = targets[ti]
         trial = min(load + dp, nxt)
         if nxt - trial < 0.05 * dp:
             trial = nxt
-        t, ok, its, msg = problem.newton(s, trial)
-        it_total += its
+        ok = False
+        if prev is not None:  # secant predictor from the last two converged states
+            r = (trial - load) / (load - prev[0])
+            guess = problem.apply(s, problem.secant(prev[1], s), r)
+            t, ok, its, msg = problem.newton(guess, trial)
+            it_total += its
+        if not ok:
+            t, ok, its, msg = problem.newton(s, trial)
+            it_total += its
         if ok:
+            prev = (load, s)
             s, load = t, trial
             out.steps += 1
             if progress:

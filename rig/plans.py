@@ -12,7 +12,7 @@
     outer_loop = true                  # correct the valve command from the calibrator
     limit_kPa = 30.0                   # host safety limit (never above 30 unless allowed)
     [settle]                           # settled when all hold, or at max_wait_s (unsettled)
-    tolerance_kPa = 0.5                # calibrator mean within this of the setpoint
+    tolerance_kPa = 0.3                # calibrator mean within this of the setpoint
     window_s = 0.3                     # ... over this window
     angle_change_deg = 0.5             # two successive frames' angles differ less
     max_wait_s = 8.0
@@ -35,7 +35,7 @@ HOST_LIMIT_KPA = 30.0  # the paper's rupture limit; the firmware enforces its ow
 
 @dataclass
 class Settle:
-    tolerance_kPa: float = 0.5
+    tolerance_kPa: float = 0.3
     window_s: float = 0.3
     angle_change_deg: float = 0.5
     max_wait_s: float = 8.0

@@ -29,6 +29,7 @@ from rig.runs import RunWriter
 
 OVERPRESSURE_MARGIN_KPA = 2.0  # a reading this far above the host limit ends the run
 HEARTBEAT_S = 0.15  # the firmware's host-silence watchdog defaults to 500 ms
+OUTER_LOOP_KI = 3.0  # 1/s: integral gain of the calibrator outer loop
 
 
 class Abort(Exception):
@@ -155,13 +156,16 @@ class Runner:
         )
         if corr_on:
             err = self.setpoint_kPa - cal
-            self.correction_kPa += 1.2 * err * dt
+            # conditional integration: not during the transient of a new setpoint (windup)
+            if abs(err) < 3.0:
+                self.correction_kPa += OUTER_LOOP_KI * err * dt
             self.correction_kPa = max(-10.0, min(10.0, self.correction_kPa))
         cmd = self.setpoint_kPa + (self.correction_kPa if plan.outer_loop else 0.0)
         if self.setpoint_kPa < self.valve_min_kPa:
             cmd = self.setpoint_kPa
         else:
-            cmd = max(cmd, self.valve_min_kPa)  # below it the valve would exhaust
+            # far below its minimum set pressure the valve exhausts: do not correct into that
+            cmd = max(cmd, self.valve_min_kPa - 1.0)
         self._send_command(cmd)
 
     def check_safety(self, st, cal, mon, force) -> None:
@@ -283,9 +287,11 @@ class Runner:
             if not reachable:
                 return True  # below the valve's minimum: just dwell (logged unsettled)
             vals = self._window(s.window_s, 2) or self._window(s.window_s, 1)
-            if len(vals) < 2:
+            if len(vals) < 3:
                 return False
-            return abs(statistics.fmean(vals) - sp) <= s.tolerance_kPa
+            # on target and flat: the mean and the spread within the tolerance
+            flat = max(vals) - min(vals) <= s.tolerance_kPa
+            return flat and abs(statistics.fmean(vals) - sp) <= s.tolerance_kPa
 
         settled = self.wait(s.max_wait_s, until=pressure_ok)
         if reachable and not settled:

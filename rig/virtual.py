@@ -43,7 +43,7 @@ class ITV2050Params:
     min_kPa: float = 5.0  # 0.005 MPa: below it the valve exhausts
     hysteresis_kPa: float = 0.002 * FULL_SCALE_KPA  # datasheet: 0.5 % F.S. or less
     linearity_kPa: float = 0.004 * FULL_SCALE_KPA  # datasheet: +/-1 % F.S. or less
-    offset_kPa: float = 0.8
+    offset_kPa: float = -0.4
     monitor_offset_kPa: float = 0.6  # the analog monitor has its own error
     monitor_noise_kPa: float = 0.15
 
@@ -71,9 +71,9 @@ class ITV2050Model:
             self._play = command_kPa - h
         elif command_kPa < self._play - h:
             self._play = command_kPa + h
-        if command_kPa < self.p.min_kPa:
-            return 0.0
         x = self._play  # the play operator's output: lags the command by h either way
+        if x < self.p.min_kPa - 1.0 or command_kPa < 0.5 * self.p.min_kPa:
+            return 0.0  # below its minimum set pressure the valve exhausts
         lin = self.p.linearity_kPa * math.sin(math.pi * min(x, FULL_SCALE_KPA) / FULL_SCALE_KPA)
         return max(0.0, x + self.p.offset_kPa + lin)
 
@@ -401,14 +401,13 @@ class VirtualRig:
             self.calibration = {"error": str(exc)}
 
     def _duty_kPa(self, duty: float) -> float:
-        h = self.hardware
-        volts_per_duty = getattr(h, "COMMAND_VOLTS_PER_DUTY", None) if h else None
-        if volts_per_duty is None:
-            volts_per_duty = 10.0
-        volts = duty * volts_per_duty
-        return volts / 10.0 * FULL_SCALE_KPA
+        if self.hardware is not None:
+            return self.hardware.duty_to_kPa(duty)
+        return max(0.0, min(1.0, duty)) * FULL_SCALE_KPA
 
     def _monitor_mV(self, kPa: float) -> float:
+        if self.hardware is not None:
+            return self.hardware.kPa_to_monitor_mV(kPa)
         return 1000.0 + 4000.0 * max(0.0, kPa) / FULL_SCALE_KPA
 
     def _force_xyz(self):

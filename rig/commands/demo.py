@@ -13,7 +13,7 @@ import time
 
 DEMO_SETTINGS = {
     "dwell_s": 0.4,
-    "settle": {"window_s": 0.3, "max_wait_s": 4.0, "tolerance_kPa": 0.5},
+    "settle": {"window_s": 0.3, "max_wait_s": 4.0, "tolerance_kPa": 0.3},
     "sample_hz": 20.0,
 }
 

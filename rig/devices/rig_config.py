@@ -1,18 +1,18 @@
 """A real rig from a TOML config file, or the virtual rig ("virtual", the default).
 
-    [valve]                       # the Nano running firmware/ (rig.link.ValveLink)
-    port = "/dev/ttyUSB0"
-    baud = 115200
-    [calibrator]                  # optional; see rig.devices.calibrator for the profile keys
-    port = "/dev/ttyUSB1"
-    profile = "generic-ascii"
-    [force]                       # optional: type "gsv8" (USB serial) or "analog" (A1)
-    type = "gsv8"
-    port = "/dev/ttyACM0"
-    axis = 2
-    full_scale_N = 50.0
-    [camera]                      # optional: index, device path, video file or directory
-    source = "0"
+[valve]                       # the Nano running firmware/ (rig.link.ValveLink)
+port = "/dev/ttyUSB0"
+baud = 115200
+[calibrator]                  # optional; see rig.devices.calibrator for the profile keys
+port = "/dev/ttyUSB1"
+profile = "generic-ascii"
+[force]                       # optional: type "gsv8" (USB serial) or "analog" (A1)
+type = "gsv8"
+port = "/dev/ttyACM0"
+axis = 2
+full_scale_N = 50.0
+[camera]                      # optional: index, device path, video file or directory
+source = "0"
 """
 
 from __future__ import annotations

@@ -29,12 +29,29 @@ class ValveState:
 def _faults_list(faults) -> list:
     if faults is None:
         return []
+    if isinstance(faults, int) and faults:
+        try:
+            from rig.protocol import fault_names
+
+            return fault_names(faults) or [f"0x{faults:02X}"]
+        except ImportError:
+            pass
     if isinstance(faults, list | tuple | set):
         return [str(f) for f in faults]
     if isinstance(faults, int):
         return [] if faults == 0 else [f"0x{faults:02X}"]
     text = str(faults).strip()
     return [] if text in ("", "0", "none", "-") else text.replace("|", ",").split(",")
+
+
+def _state_name(state) -> str:
+    state = str(state)
+    try:
+        from rig.protocol import STATES
+
+        return STATES.get(state, state)
+    except ImportError:
+        return state
 
 
 class Valve:
@@ -52,6 +69,7 @@ class Valve:
             self._stream_error = str(exc)
         self.stream_hz = stream_hz
         self.min_kPa = 5.0  # ITV2050: 0.005 MPa minimum set pressure
+        self.limits = dict(self.identify.get("limits", {}) or {})
 
     def _on_telemetry(self, tel) -> None:
         st = ValveState(
@@ -60,7 +78,7 @@ class Valve:
             monitor_kPa=getattr(tel, "monitor_kPa", None),
             monitor_counts=getattr(tel, "monitor_counts", None),
             a1_counts=getattr(tel, "a1_counts", None),
-            state=str(getattr(tel, "state", "")),
+            state=_state_name(getattr(tel, "state", "")),
             faults=_faults_list(getattr(tel, "faults", None)),
             seq=getattr(tel, "seq", None),
         )
@@ -88,7 +106,14 @@ class Valve:
         self.link.disarm()
 
     def vent(self) -> None:
-        self.link.vent()
+        try:
+            self.link.vent()
+        except Exception:
+            # the request failed (link lost?): the real-time vent byte needs no reply
+            vent_now = getattr(self.link, "vent_now", None)
+            if vent_now is None:
+                raise
+            vent_now()
 
     def heartbeat(self) -> None:
         self.link.heartbeat()
@@ -115,6 +140,7 @@ class Valve:
             "port": getattr(self.link, "port", None),
             "stream_hz": self.stream_hz,
             "min_kPa": self.min_kPa,
+            "firmware_limits": self.limits,
         }
 
     def close(self) -> None:
@@ -231,6 +257,7 @@ class SimValve:
             "port": None,
             "stream_hz": self.stream_hz,
             "min_kPa": self.min_kPa,
+            "firmware_limits": self.limits,
         }
 
     def close(self) -> None:

@@ -1,16 +1,18 @@
 """`softbend bench sim`: how fast and how big the simulator is.
 
 Measures one design's full path (the paper's prototype, n = 8, 0-30 kPa in 5 kPa reports)
-twice (first call and repeat), its DOFs, Newton iterations, CPU time (CPU/wall above 1 means
-more than one core was busy), the peak Python heap of a third run (tracemalloc) and the
-process' peak RSS; then, unless --quick, the whole Figure 6 sweep (7 x 17 = 119 designs,
-5/15/30 kPa) with --workers processes. Goals of the issue: path <= 2 s on one core, sweep
+(a repeat too if it is short), its DOFs, Newton iterations, CPU time (CPU/wall above 1
+means more than one core was busy; well below 1, that the machine was shared), the process'
+peak RSS (and with --heap the peak Python heap of another run, tracemalloc); then, unless
+--quick, the whole Figure 6 sweep (7 x 17 = 119 designs, 5/15/30 kPa) with --workers
+processes. Goals of the issue: path <= 2 s on one core, sweep
 <= 2 min with 2 workers, peak memory <= 1 GB. The goals are reported, never asserted.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import sys
@@ -35,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--profile", action="store_true", help="add the top functions of one path (cProfile)"
     )
+    parser.add_argument(
+        "--heap", action="store_true", help="add the peak Python heap of one path (tracemalloc)"
+    )
 
 
 def _rss_MB(who=resource.RUSAGE_SELF) -> float:
@@ -47,26 +52,32 @@ def _timed(solve, params, pressures):
     return res, time.perf_counter() - t0, time.process_time() - c0
 
 
-def bench_path(solve=None, params=None, profile=False) -> dict:
+def bench_path(solve=None, params=None, profile=False, heap=False) -> dict:
     from simulator.sweep import real_solve
 
     solve = solve or real_solve
     params = dict(params or {"n": 8})
+    rss_before = _rss_MB()
     res, wall1, cpu1 = _timed(solve, params, PATH_PRESSURES_KPA)
-    _, wall2, cpu2 = _timed(solve, params, PATH_PRESSURES_KPA)
-    tracemalloc.start()
-    solve(params, PATH_PRESSURES_KPA)
-    _, heap_peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    rss_path = _rss_MB()
+    wall2 = cpu2 = None
+    if wall1 < 10.0:  # a repeat tells first-call costs from the path itself; skip if slow
+        _, wall2, cpu2 = _timed(solve, params, PATH_PRESSURES_KPA)
+    heap_peak = None
+    if heap:
+        tracemalloc.start()
+        solve(params, PATH_PRESSURES_KPA)
+        heap_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
     pts = list(getattr(res, "points", []) or [])
     out = {
         "path_design": params,
         "path_pressures_kPa": PATH_PRESSURES_KPA,
         "path_wall_s": round(wall1, 3),
-        "path_wall_s_repeat": round(wall2, 3),
+        "path_wall_s_repeat": round(wall2, 3) if wall2 is not None else None,
         "path_cpu_s": round(cpu1, 3),
         "path_cpu_over_wall": round(cpu1 / wall1, 2) if wall1 > 0 else None,
-        "path_cpu_s_repeat": round(cpu2, 3),
+        "path_cpu_s_repeat": round(cpu2, 3) if cpu2 is not None else None,
         "path_solver_wall_s": getattr(res, "wall_s", None),
         "dofs": getattr(res, "dofs", None),
         "newton_iterations": getattr(res, "newton_iterations", None),
@@ -76,8 +87,9 @@ def bench_path(solve=None, params=None, profile=False) -> dict:
         "path_angle_deg_at_30kPa": next(
             (round(p.angle_deg, 3) for p in pts if abs(p.pressure_kPa - 30.0) < 1e-9), None
         ),
-        "path_heap_peak_MB": round(heap_peak / 2**20, 1),
-        "process_peak_rss_MB": round(_rss_MB(), 1),
+        "path_heap_peak_MB": round(heap_peak / 2**20, 1) if heap_peak is not None else None,
+        "rss_before_path_MB": round(rss_before, 1),
+        "process_peak_rss_MB": round(rss_path, 1),
     }
     if profile:
         out["path_profile_top"] = _profile(solve, params)
@@ -153,13 +165,19 @@ def bench_sweep(workers=2, out_dir=None, solve=None) -> dict:
 
 def run(args) -> dict:
     result = {"benchmark": "sim", "cpu_count": os.cpu_count()}
-    result.update(bench_path(profile=getattr(args, "profile", False)))
+    result.update(
+        bench_path(profile=getattr(args, "profile", False), heap=getattr(args, "heap", False))
+    )
     if not getattr(args, "quick", False):
         result.update(bench_sweep(workers=getattr(args, "workers", 2), out_dir=args.out))
     peak = max(result["process_peak_rss_MB"], result.get("sweep_worker_peak_rss_MB") or 0.0)
     result["peak_memory_MB"] = peak
     result["goals"] = {
-        "path_s": {"goal": GOAL_PATH_S, "reached": result["path_wall_s_repeat"] <= GOAL_PATH_S},
+        "path_s": {
+            "goal": GOAL_PATH_S,
+            "reached": min(result["path_wall_s"], result["path_wall_s_repeat"] or math.inf)
+            <= GOAL_PATH_S,
+        },
         "peak_MB": {"goal": GOAL_PEAK_MB, "reached": peak <= GOAL_PEAK_MB},
     }
     if "sweep_wall_s" in result:

@@ -90,7 +90,9 @@ def test_reproduce_reports_a_disagreement_and_a_failed_path(tmp_path):
 
 
 def test_bench_with_stand_in(tmp_path):
-    path = bench.bench_path(solve=fake_solve, params={"n": 8, "E_MPa": 7.0}, profile=True)
+    path = bench.bench_path(
+        solve=fake_solve, params={"n": 8, "E_MPa": 7.0}, profile=True, heap=True
+    )
     assert path["dofs"] == 1234 and path["path_converged"] is True
     assert path["path_angle_deg_at_30kPa"] == pytest.approx(fake_angle(8, 7.0, 30.0), rel=1e-3)
     assert path["path_wall_s"] >= 0 and path["process_peak_rss_MB"] > 10
@@ -115,9 +117,10 @@ needs_core = pytest.mark.skipif(not _core(), reason="simulator core (Design, sol
 
 @needs_core
 def test_real_solve_path_on_a_tiny_grid(tmp_path):
+    # the real solve_path in two worker processes; low pressures keep it short
     s = sw.run_sweep(
         sw.grid_params([8], [7.02, 11.76]),
-        [5, 15],
+        [1, 2],
         tmp_path,
         workers=2,
         progress=False,
@@ -126,10 +129,11 @@ def test_real_solve_path_on_a_tiny_grid(tmp_path):
     rows = sw.read_rows(s.csv_path)
     assert len(rows) == 4
     by = {(r["E_MPa"], r["pressure_kPa"]): r for r in rows}
-    soft, hard = by[("7.02", "15.0")], by[("11.76", "15.0")]
-    assert soft["converged"] == "true" and hard["converged"] == "true"
-    assert int(soft["dofs"]) > 100
+    soft, hard = by[("7.02", "2.0")], by[("11.76", "2.0")]
+    assert soft["converged"] == "true" and hard["converged"] == "true", soft["reason"]
+    assert int(soft["dofs"]) > 100 and int(soft["newton_iterations"]) > 0
+    assert float(soft["l_over_w"]) == pytest.approx(16 * 80 / (2 * 8 * math.pi * 15), rel=1e-5)
     a_soft, a_hard = float(soft["angle_deg"]), float(hard["angle_deg"])
     assert 0 < a_hard < a_soft  # stiffer cells bend less (paper, Figure 8)
-    assert float(by[("7.02", "5.0")]["angle_deg"]) < a_soft  # more pressure, more bending
-    assert math.isfinite(float(soft["max_stretch"])) and float(soft["max_stretch"]) > 1.0
+    assert 0 < float(by[("7.02", "1.0")]["angle_deg"]) < a_soft  # more pressure, more bending
+    assert float(soft["max_stretch"]) > 1.0

@@ -97,16 +97,17 @@ class SimavrBackend:
     def set_analog_mV(self, channel: int, mV: float) -> None:
         if channel not in (0, 1):
             raise ValueError("analog channel must be 0 (A0 monitor) or 1 (A1 force)")
-        self._ask(f"A {channel} {int(round(max(0.0, min(5000.0, mV))))}", "OK")
+        self._ask(f"A {channel} {max(0.0, min(5000.0, float(mV))):.3f}", "OK")
 
     def sim_time(self) -> dict:
-        """{"sim_s", "wall_s", "lag_s", "resets"} of the paced simulation."""
+        """{"sim_s", "wall_s", "lag_s", "resets", "slip_s"} of the paced simulation."""
         f = self._ask("T", "TIME ").split()
         return {
             "sim_s": float(f[1]),
             "wall_s": float(f[2]),
             "lag_s": float(f[3]),
             "resets": int(f[4]),
+            "slip_s": float(f[5]),
         }
 
     def stop(self) -> None:

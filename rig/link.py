@@ -225,7 +225,7 @@ class ValveLink:
                     pass
         elif isinstance(msg, Reply):
             p = self._pending
-            if p is not None and (msg.seq == p["seq"] or msg.seq is None):
+            if p is not None and (msg.seq == p["seq"] or msg.seq is None or p.get("any")):
                 p["reply"] = msg
                 p["event"].set()
         elif isinstance(msg, Boot):
@@ -234,11 +234,16 @@ class ValveLink:
             self._last_tseq = None
             self._boot_event.set()
 
+    def _hb_interval(self) -> float:
+        """Heartbeat period: heartbeat_s, but at most a quarter of the device's watchdog."""
+        wd_s = self.identify.get("watchdog_ms", 500) / 1000
+        return min(self.heartbeat_s, wd_s / 4)
+
     def _heartbeat(self) -> None:
-        while not self._stop.wait(self.heartbeat_s / 2):
+        while not self._stop.wait(self._hb_interval() / 2):
             if self._dead is not None:
                 return
-            if self._hb_paused or time.monotonic() - self._last_tx < self.heartbeat_s:
+            if self._hb_paused or time.monotonic() - self._last_tx < self._hb_interval():
                 continue
             try:
                 self.request("HB")
@@ -275,6 +280,32 @@ class ValveLink:
     def write_raw(self, data: bytes) -> None:
         """Send bytes as they are (console, tests: the real-time vent byte, fuzz)."""
         self._write(data)
+
+    def transact_raw(
+        self, data: bytes, seq: int | None = None, timeout_s: float | None = None
+    ) -> Reply | None:
+        """Write raw bytes and return the next reply for `seq` (or any reply if None).
+
+        No retry and no raising on ERR: for the console and for tests of bad frames.
+        Returns None on timeout or on a corrupt reply."""
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        with self._req_lock:
+            p = {
+                "seq": seq,
+                "event": threading.Event(),
+                "reply": None,
+                "corrupt": False,
+                "any": seq is None,
+            }
+            self._pending = p
+            try:
+                self._write(data)
+                p["event"].wait(timeout_s)
+            finally:
+                self._pending = None
+            if self._dead is not None:
+                raise self._dead
+            return p["reply"]
 
     def request(self, cmd: str, *args, timeout_s: float | None = None) -> Reply:
         """Send one request, return its OK reply; ERR raises DeviceError. Retries once on CRC."""
@@ -440,7 +471,9 @@ class ValveLink:
             self._listeners.remove(fn)
 
     def set_watchdog_ms(self, ms: int) -> int:
-        return int(self.request("WD", int(ms)).fields["wd_ms"])
+        wd = int(self.request("WD", int(ms)).fields["wd_ms"])
+        self.identify["watchdog_ms"] = wd
+        return wd
 
     def limits(self) -> dict:
         return _limits(self.request("LIM").fields)

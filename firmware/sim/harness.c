@@ -7,7 +7,10 @@
  * line on stdout each:
  *   A CH MV   set analog input CH (0 = A0 valve monitor, 1 = A1 force) to MV millivolts -> OK
  *   P         -> "PWM DUTY OCR1A ICR1 TCCR1A" (DUTY 0..1 on D9 / OC1A)
- *   T         -> "TIME SIM_S WALL_S LAG_S RESETS"
+ *   T         -> "TIME SIM_S WALL_S LAG_S RESETS SLIP_S"
+ * Pacing: simulated time never runs ahead of the wall clock (it sleeps), and when the
+ * host cannot keep up it falls behind by at most 2 ms; the rest is slipped (SLIP_S),
+ * never caught up by running faster than real time.
  *   Q         quit
  * Facts from ARCHITECTURE.md: no .mmcu section in the ELF (simavr 1.6 misplaces .data),
  * MCU and frequency are set here, AVCC/AREF are 5000 mV, stdout is flushed per line. */
@@ -39,9 +42,11 @@
 
 static uart_pty_t pty;
 static avr_t *avr;
-static uint32_t analog_mV[2] = {1000, 0}; /* A0 defaults to 1 V = 0 kPa */
+static double analog_mV[2] = {1000, 0}; /* A0 defaults to 1 V = 0 kPa */
 static double speed = 1.0;
 static unsigned resets;
+static double slip; /* simulated seconds given up because the host could not keep pace */
+#define MAX_LAG_S 0.002
 
 static double wall_now(void)
 {
@@ -50,10 +55,18 @@ static double wall_now(void)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* A real ATmega328P converts ADC = floor(Vin * 1024 / Vref); simavr 1.6 computes
+ * floor(mV * 1023 / Vref) from integer millivolts. Feed simavr the smallest integer
+ * millivolt value that lands on the count the real chip would read. */
 static void apply_analog(void)
 {
-    for (int ch = 0; ch < 2; ch++)
-        avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + ch), analog_mV[ch]);
+    for (int ch = 0; ch < 2; ch++) {
+        uint32_t n = (uint32_t)(analog_mV[ch] * 1024.0 / 5000.0);
+        if (n > 1023)
+            n = 1023;
+        uint32_t mv = (n * 5000u + 1022u) / 1023u;
+        avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + ch), mv);
+    }
 }
 
 static double pwm_duty(unsigned *ocr, unsigned *icr, unsigned *tccr)
@@ -74,18 +87,19 @@ static double t0;
 
 static int handle_line(char *line)
 {
-    unsigned ch, mv;
-    if (sscanf(line, "A %u %u", &ch, &mv) == 2 && ch < 2) {
-        analog_mV[ch] = mv > 5000 ? 5000 : mv;
+    unsigned ch;
+    double mv;
+    if (sscanf(line, "A %u %lf", &ch, &mv) == 2 && ch < 2) {
+        analog_mV[ch] = mv > 5000 ? 5000 : (mv < 0 ? 0 : mv);
         apply_analog();
         printf("OK\n");
     } else if (line[0] == 'P') {
         unsigned ocr, icr, tccr;
         double d = pwm_duty(&ocr, &icr, &tccr);
-        printf("PWM %.6f %u %u %u\n", d, ocr, icr, tccr);
+        printf("PWM %.9f %u %u %u\n", d, ocr, icr, tccr);
     } else if (line[0] == 'T') {
         double sim = (double)avr->cycle / F_CPU, wall = (wall_now() - t0) * speed;
-        printf("TIME %.6f %.6f %.6f %u\n", sim, wall / speed, wall - sim, resets);
+        printf("TIME %.6f %.6f %.6f %u %.6f\n", sim, wall / speed, wall - sim, resets, slip);
     } else if (line[0] == 'Q') {
         return 1;
     } else {
@@ -181,6 +195,11 @@ int main(int argc, char **argv)
         if (sim > wall + 0.0005) {
             struct timespec ts = {0, (long)((sim - wall) / speed * 1e9)};
             nanosleep(&ts, NULL);
+        } else if (wall - sim > MAX_LAG_S) {
+            /* fell behind (host busy): let the lost time go instead of sprinting to catch
+             * up, so firmware timing is never compressed against the wall clock */
+            slip += wall - sim - MAX_LAG_S;
+            t0 += (wall - sim - MAX_LAG_S) / speed;
         }
         if (avr->cycle >= next_ctl) { /* control channel and analog inputs every 1 ms */
             next_ctl = avr->cycle + F_CPU / 1000;

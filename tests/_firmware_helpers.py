@@ -1,0 +1,39 @@
+"""Shared helpers for the firmware, protocol and link tests (owner: firmware)."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from functools import cache
+
+import pytest
+
+from rig.firmware_backend import FIRMWARE_DIR, toolchain_missing
+
+MISSING = toolchain_missing()
+needs_toolchain = pytest.mark.skipif(MISSING is not None, reason=f"toolchain absent: {MISSING}")
+
+BACKENDS = [
+    pytest.param("emulator", id="emulator"),
+    pytest.param("simavr", id="simavr", marks=[pytest.mark.simavr, needs_toolchain]),
+]
+
+
+@cache
+def make(target: str = "all") -> subprocess.CompletedProcess:
+    """`make -C firmware TARGET` once per test session (make itself is incremental)."""
+    proc = subprocess.run(
+        ["make", "-C", str(FIRMWARE_DIR), target], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return proc
+
+
+def wait_for(predicate, timeout_s: float = 1.0, interval_s: float = 0.002):
+    """Poll until predicate() is truthy; return its value (or the last falsy one)."""
+    deadline = time.monotonic() + timeout_s
+    value = predicate()
+    while not value and time.monotonic() < deadline:
+        time.sleep(interval_s)
+        value = predicate()
+    return value

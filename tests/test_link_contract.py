@@ -1,0 +1,421 @@
+"""The contract suite: one set of tests run against the Python emulator and against the real
+firmware ELF in simavr (paced to the wall clock), both driven through ValveLink over a pty."""
+
+from __future__ import annotations
+
+import random
+import time
+
+import pytest
+from _firmware_helpers import BACKENDS, make, wait_for
+
+from rig import hardware as hw
+from rig.firmware_backend import start_backend
+from rig.link import DeviceError, ValveLink
+from rig.protocol import crc16_fast, encode_request, frame
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def backend(request):
+    if request.param == "simavr":
+        make("all")
+        make("sim")
+    b = start_backend(request.param)
+    yield b
+    b.stop()
+
+
+@pytest.fixture
+def link(backend):
+    backend.set_analog_mV(0, hw.MON_ZERO_MV)
+    backend.set_analog_mV(1, 0)
+    lk = ValveLink(backend.port)
+    lk.write_raw(b"\n")  # end any partial line a previous test left
+    time.sleep(0.01)
+    lk.request("STREAM", 0)
+    lk.vent()
+    try:
+        lk.clear_fault()
+    except DeviceError:
+        pass
+    lk.request("LIM", "30.0", "36.0", 1000)
+    lk.set_watchdog_ms(500)
+    yield lk
+    lk.close()
+
+
+def test_boots_vented_and_disarmed(backend, link):
+    # the first test on a fresh back end sees the state right after boot
+    st = link.status()
+    assert st["state"] == "DISARMED"
+    assert st["faults"] == 0
+    assert st["command_counts"] == 0
+    assert backend.pwm_duty() == 0.0
+
+
+def test_identify(link, backend):
+    ident = link.identify
+    assert ident["device"] == "softbend"
+    assert ident["protocol_version"] == 1
+    assert ident["firmware_version"].startswith("0.1.0")
+    assert len(ident["build_id"]) == 8
+    assert ident["pwm_top"] == hw.PWM_TOP
+    assert ident["limits"]["max_kPa"] == 30.0
+    assert ident["limits"]["trip_kPa"] == 36.0
+    assert ident["limits"]["max_counts"] == hw.kPa_to_counts(30.0)
+    assert ident["watchdog_ms"] == 500
+    assert ident["reset_cause"] in ("POR", "WDT", "NONE", "EXT", "POR+EXT")
+    assert ident["calibration_source"] in ("default", "eeprom")
+
+
+def test_arm_set_and_pwm_follows(link, backend):
+    link.arm()
+    assert link.status()["state"] == "ARMED"
+    assert link.set_counts(100) == 100
+    assert wait_for(lambda: backend.pwm_duty() >= 100 / 4096 - 1e-9, 1.0)
+    assert backend.pwm_duty() == pytest.approx(100 / 4096, abs=1e-6)
+    target = link.set_pressure_kPa(12.5)
+    assert target == hw.kPa_to_counts(12.5)
+    assert wait_for(lambda: abs(backend.pwm_duty() - target / 4096) < 1e-6, 1.0)
+    st = link.status()
+    assert st["command_counts"] == target and st["target_counts"] == target
+    link.disarm()
+    assert backend.pwm_duty() == 0.0
+    assert link.status()["state"] == "DISARMED"
+
+
+def test_vent_command(link, backend):
+    link.arm()
+    link.set_counts(60)
+    assert wait_for(lambda: backend.pwm_duty() > 0)
+    link.vent()
+    assert backend.pwm_duty() == 0.0
+    assert link.status()["state"] == "DISARMED"
+
+
+def test_monitor_and_a1_readings(link, backend):
+    backend.set_analog_mV(0, hw.kPa_to_monitor_mV(20.0))
+    backend.set_analog_mV(1, 2500)
+    time.sleep(0.02)
+    st = wait_for(lambda: (s := link.status())["a1_counts"] > 500 and s, 1.0)
+    assert st["monitor_counts"] == hw.mV_to_adc(hw.kPa_to_monitor_mV(20.0))
+    assert st["monitor_kPa"] == pytest.approx(20.0, abs=1.2)  # one ADC count is 1.1 kPa
+    assert st["a1_counts"] == hw.mV_to_adc(2500)
+
+
+def test_error_replies(link):
+    cases = [
+        (("FOO",), 4),
+        (("SET", "X", 1), 5),
+        (("SET", "C"), 5),
+        (("SET", "P", "1.25"), 5),
+        (("WD", 99), 5),
+        (("WD", 5001), 5),
+        (("STREAM", 501), 5),
+        (("LIM", "30.1", "36.0", 100), 5),
+        (("CAL", 1, 2, 3), 5),
+        (("ID", 1), 5),
+        (("SET", "C", 10), 6),  # not armed
+    ]
+    for args, code in cases:
+        with pytest.raises(DeviceError) as exc:
+            link.request(*args)
+        assert exc.value.code == code, args
+    assert link.status()["errors"]["unknown"] >= 1
+
+
+def test_bad_frames_are_answered_counted_and_never_acted_on(link, backend):
+    before = link.status()["errors"]
+    r = link.transact_raw(b"9 ARM*0000\n", seq=9)
+    assert r is not None and not r.ok and r.code == 1 and r.seq == 9
+    r = link.transact_raw(b"10 ARM\n", seq=10)
+    assert r is not None and r.code == 2 and r.seq == 10
+    r = link.transact_raw(b"11 " + b"A" * 100 + b"\n", seq=11)
+    assert r is not None and r.code == 3
+    r = link.transact_raw(b"12 A\x07RM*1234\n", seq=12)
+    assert r is not None and r.code == 2
+    r = link.transact_raw(frame("65536 ARM"), seq=None)
+    assert r is not None and r.code == 2 and r.seq is None
+    r = link.transact_raw(frame("x ARM"), seq=None)
+    assert r is not None and r.code == 2 and r.seq is None
+    st = link.status()
+    assert st["state"] == "DISARMED" and backend.pwm_duty() == 0.0
+    assert st["errors"]["crc"] == before["crc"] + 1
+    assert st["errors"]["syntax"] == before["syntax"] + 4
+    assert st["errors"]["overflow"] == before["overflow"] + 1
+
+
+def test_sequence_numbers_are_echoed(link):
+    for seq in (0, 1, 4242, 65535):
+        r = link.transact_raw(encode_request(seq, "HB"), seq=seq)
+        assert r is not None and r.ok and r.seq == seq
+    body = b"7 HB"
+    lower = body + b"*%04x\n" % crc16_fast(body)
+    r = link.transact_raw(lower, seq=7)
+    assert r is not None and r.ok  # lower-case hex is accepted
+    assert link.transact_raw(b"\r\n\n", seq=None, timeout_s=0.1) is None  # empty: no reply
+
+
+def test_link_retries_once_after_crc_error(link):
+    real = link._encode
+    calls = []
+
+    def corrupt_first(seq, cmd, *args):
+        data = real(seq, cmd, *args)
+        calls.append(cmd)
+        if len(calls) == 1:
+            data = data[:-3] + (b"00" if data[-3:-1] != b"00" else b"11") + b"\n"
+        return data
+
+    link._encode = corrupt_first
+    try:
+        assert link.status()["state"] == "DISARMED"
+    finally:
+        link._encode = real
+    assert calls == ["ST", "ST"]
+    assert link.stats["retries"] == 1
+
+
+def test_max_command_vents_and_latches(link, backend):
+    link.arm()
+    link.set_counts(50)
+    assert wait_for(lambda: backend.pwm_duty() > 0)
+    max_c = link.identify["limits"]["max_counts"]
+    with pytest.raises(DeviceError) as exc:
+        link.set_counts(max_c + 1)
+    assert exc.value.code == 7
+    assert backend.pwm_duty() == 0.0
+    st = link.status()
+    assert st["state"] == "FAULT" and "max-command" in st["fault_names"]
+    with pytest.raises(DeviceError) as exc:
+        link.arm()
+    assert exc.value.code == 6
+    time.sleep(0.3)
+    link.heartbeat()
+    assert link.status()["state"] == "FAULT"  # latched: time and traffic do not clear it
+    link.clear_fault()
+    assert link.status()["state"] == "DISARMED"
+    link.arm()
+    assert link.set_counts(max_c) == max_c
+    with pytest.raises(DeviceError) as exc:
+        link.request("SET", "P", "30.1")
+    assert exc.value.code == 7
+
+
+def test_limits_can_only_be_lowered(link):
+    lim = link.set_limits(20.0, 25.0, 2000)
+    assert lim == {
+        "max_kPa": 20.0,
+        "trip_kPa": 25.0,
+        "slew_counts_per_s": 2000,
+        "max_counts": hw.kPa_to_counts(20.0),
+    }
+    assert link.limits() == lim
+    link.arm()
+    with pytest.raises(DeviceError) as exc:
+        link.set_counts(lim["max_counts"] + 1)
+    assert exc.value.code == 7
+    link.clear_fault()
+    with pytest.raises(DeviceError):
+        link.set_limits(30.1, 36.0, 1000)
+    with pytest.raises(DeviceError):
+        link.set_limits(30.0, 36.1, 1000)
+
+
+def test_overpressure_trip_latches(link, backend):
+    link.arm()
+    link.set_counts(80)
+    assert wait_for(lambda: backend.pwm_duty() > 0)
+    backend.set_analog_mV(0, hw.kPa_to_monitor_mV(45.0))
+    assert wait_for(lambda: backend.pwm_duty() == 0.0, 0.2)
+    st = link.status()
+    assert st["state"] == "FAULT" and "overpressure" in st["fault_names"]
+    with pytest.raises(DeviceError) as exc:
+        link.clear_fault()  # refused while the monitor still reads high
+    assert exc.value.code == 6
+    backend.set_analog_mV(0, hw.MON_ZERO_MV)
+    time.sleep(0.02)
+    link.clear_fault()
+    # in any state, also when disarmed
+    backend.set_analog_mV(0, hw.kPa_to_monitor_mV(45.0))
+    assert wait_for(lambda: link.status()["state"] == "FAULT", 0.5)
+    backend.set_analog_mV(0, hw.MON_ZERO_MV)
+
+
+def test_realtime_vent_byte_mid_frame(link, backend):
+    link.arm()
+    link.set_counts(100)
+    assert wait_for(lambda: backend.pwm_duty() > 0)
+    rtv = link.status()["errors"]["rt_vents"]
+    link.write_raw(b"77 SE")  # half a frame...
+    link.write_raw(b"!")  # ...the vent byte acts at once
+    assert wait_for(lambda: backend.pwm_duty() == 0.0, 0.05)
+    tail = b"T C 50*%04X\n" % crc16_fast(b"77 SET C 50")
+    link.write_raw(tail)  # the rest of the interrupted frame is never acted on
+    time.sleep(0.1)
+    st = link.status()
+    assert st["state"] == "DISARMED"
+    assert st["errors"]["rt_vents"] == rtv + 1
+    assert backend.pwm_duty() == 0.0
+
+
+def test_slew_limit_in_mcu_time(link, backend):
+    frames = []
+    link.add_telemetry_listener(frames.append)
+    link.set_stream_hz(200)
+    link.arm()
+    link.set_counts(120)  # 1000 counts/s -> 120 ms ramp
+    assert wait_for(lambda: frames and frames[-1].command_counts == 120, 1.0)
+    link.set_stream_hz(0)
+    ramp = [f for f in frames if f.state == "ARMED"]
+    assert len(ramp) >= 10
+    for a, b in zip(ramp, ramp[1:]):
+        dt = b.t_mcu_ms - a.t_mcu_ms
+        assert 0 <= b.command_counts - a.command_counts <= dt * 1.0 + 1
+    assert any(0 < f.command_counts < 120 for f in ramp)  # it did ramp
+
+
+def test_telemetry_stream(link, backend):
+    frames = []
+    link.add_telemetry_listener(frames.append)
+    assert link.set_stream_hz(100) == 100
+    wait_for(lambda: len(frames) >= 30, 2.0)
+    assert link.set_stream_hz(0) == 0
+    time.sleep(0.05)
+    n = len(frames)
+    time.sleep(0.1)
+    assert len(frames) == n  # stopped
+    assert n >= 30
+    seqs = [f.seq for f in frames]
+    assert all((b - a) & 0xFFFF == 1 for a, b in zip(seqs, seqs[1:]))
+    dts = [b.t_mcu_ms - a.t_mcu_ms for a, b in zip(frames, frames[1:])]
+    assert all(dt == 10 for dt in dts)  # 100 Hz in MCU time, exactly
+    f = frames[-1]
+    assert f.state == "DISARMED" and f.faults == 0 and f.command_counts == 0
+    assert f.monitor_counts == hw.mV_to_adc(hw.MON_ZERO_MV)
+    assert link.latest_telemetry is f
+
+
+def test_host_watchdog_vents_on_time(link, backend):
+    """Vents no earlier than the timeout and within 100 ms after it (wall clock), and in
+    MCU time strictly after it."""
+    for timeout_ms in (500, 200):
+        link.set_watchdog_ms(timeout_ms)
+        frames = []
+        link.add_telemetry_listener(frames.append)
+        link.set_stream_hz(200)
+        link.arm()
+        link.set_counts(100)
+        assert wait_for(lambda: backend.pwm_duty() > 0)
+        link.pause_heartbeat()
+        t_sent = time.monotonic()
+        t_hb_mcu = link.heartbeat()
+        t_reply = time.monotonic()
+        last_on = t_reply
+        while backend.pwm_duty() > 0 and time.monotonic() - t_sent < 2.0:
+            last_on = time.monotonic()
+            time.sleep(0.001)
+        t_off = time.monotonic()
+        link.pause_heartbeat(False)
+        wait_for(lambda fr=frames: fr and fr[-1].state == "FAULT", 0.5)
+        link.set_stream_hz(0)
+        link.remove_telemetry_listener(frames.append)
+        assert last_on - t_reply >= timeout_ms / 1000 - 0.010
+        assert t_off - t_sent >= timeout_ms / 1000
+        assert t_off - t_reply <= timeout_ms / 1000 + 0.100
+        first_fault = next(f for f in frames if f.state == "FAULT")
+        last_armed = [f for f in frames if f.state == "ARMED"][-1]
+        assert last_armed.t_mcu_ms - t_hb_mcu <= timeout_ms
+        assert timeout_ms < first_fault.t_mcu_ms - t_hb_mcu <= timeout_ms + 100
+        st = link.status()
+        assert st["state"] == "FAULT" and st["fault_names"] == ["host-watchdog"]
+        link.clear_fault()
+
+
+def test_heartbeats_keep_it_armed(link, backend):
+    link.set_watchdog_ms(200)
+    link.arm()
+    link.set_counts(40)
+    time.sleep(0.8)  # the link's heartbeat thread feeds the watchdog
+    assert link.status()["state"] == "ARMED"
+    assert backend.pwm_duty() > 0
+
+
+def test_calibration_roundtrip_and_hardware_watchdog_reset(link, backend):
+    cal = {"cz": 15, "cs": 4600, "mz": 2060, "ms": 905}
+    got = link.write_calibration(cal)
+    assert got == {**cal, "source": "eeprom"}
+    assert link.read_calibration() == got
+    link.arm()
+    assert link.set_pressure_kPa(10.0) == hw.kPa_to_counts(10.0, cal)
+    with pytest.raises(DeviceError) as exc:
+        link.write_calibration(cal)  # not while armed
+    assert exc.value.code == 6
+    assert wait_for(lambda: backend.pwm_duty() > 0)
+    ident = link.selftest_hardware_watchdog()  # the AVR watchdog resets the MCU
+    assert "WDT" in ident["reset_cause"]
+    assert link.last_boot["reset"] == ident["reset_cause"]
+    st = link.status()
+    assert st["state"] == "DISARMED" and backend.pwm_duty() == 0.0
+    assert link.read_calibration() == got  # EEPROM survives the reset, CRC checked
+    assert ident["calibration_source"] == "eeprom"
+    default = link.write_calibration(hw.CAL_DEFAULT)
+    assert {k: default[k] for k in hw.CAL_DEFAULT} == hw.CAL_DEFAULT
+
+
+def _fuzz_bytes(rng: random.Random, n_bytes: int) -> bytes:
+    out = bytearray()
+    while len(out) < n_bytes:
+        k = rng.random()
+        if k < 0.35:
+            out += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 80)))
+        elif k < 0.5:
+            out += b"\n"
+        elif k < 0.65:  # well-formed but wrong CRC (even ARM: never acted on)
+            body = f"{rng.randrange(70000)} {rng.choice(['ARM', 'SET C 100', 'CLR', 'ST'])}"
+            out += body.encode() + b"*%04X\n" % ((crc16_fast(body.encode()) + 1) & 0xFFFF)
+        elif k < 0.8:  # valid CRC, unknown command or bad argument (never ARM)
+            body = rng.choice(["ZAP", "SET Q 1", "WD 7", "STREAM 999", "LIM a b c", "SET C 5"])
+            out += frame(f"{rng.randrange(65536)} {body}")
+        elif k < 0.9:  # overlong line
+            out += b"1 " + bytes(rng.choice(b"ABC 0123*") for _ in range(rng.randrange(64, 300)))
+            out += b"\n"
+        else:  # truncated frames, stray CR, NUL, vent bytes
+            out += rng.choice([b"5 AR", b"\r", b"\x00", b"!", b"*", b"12 ST*", b"\x01\xff"])
+    return bytes(out[:n_bytes])
+
+
+@pytest.mark.slow
+def test_fuzz_100kB(link, backend):
+    rng = random.Random(20261213)
+    data = _fuzz_bytes(rng, 100_000)
+    assert len(data) >= 100_000
+    link.pause_heartbeat()
+    link._serial.write_timeout = 20  # a pty takes ~16 kB at once, then drains at line rate
+    for i in range(0, len(data), 512):
+        link.write_raw(data[i : i + 512])
+    link.write_raw(b"\n")
+    # let the replies to the garbage drain: wait until nothing arrives for 0.2 s
+    deadline = time.monotonic() + 30
+    last = -1
+    while link.stats["bytes_rx"] != last and time.monotonic() < deadline:
+        last = link.stats["bytes_rx"]
+        time.sleep(0.2)
+    link.pause_heartbeat(False)
+    st = link.status()
+    assert st["state"] != "ARMED"
+    assert backend.pwm_duty() == 0.0
+    errs = st["errors"]
+    assert errs["crc"] > 20 and errs["syntax"] > 20 and errs["unknown"] > 20
+    assert errs["overflow"] > 5
+    # still answers correctly: identify, then a full arm/set/vent cycle
+    assert link.request("ID").fields["dev"] == "softbend"
+    try:
+        link.clear_fault()
+    except DeviceError:
+        pass
+    link.arm()
+    link.set_counts(30)
+    assert wait_for(lambda: backend.pwm_duty() > 0, 1.0)
+    link.vent()
+    assert backend.pwm_duty() == 0.0

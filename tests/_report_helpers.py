@@ -27,7 +27,7 @@ STEP_HEADER = [
 
 def design(shore="70A", n=8):
     return {
-        "L_mm": 80.0, "R_mm": 15.0, "m": 16, "n": n, "T_mm": 1.5, "b_mm": 2.2, "t_mm": 2.0,
+        "L_mm": 80.0, "R_mm": 15.0, "m": 16, "n": n, "T_mm": 2.2, "b_mm": 1.6, "t_mm": 2.0,
         "g_mm": 2.0, "mu_MPa": 0.05, "E_MPa": SHORE_E[shore], "nu": 0.33, "layout": "half",
     }  # fmt: skip
 
@@ -67,6 +67,7 @@ def make_run(
     calibrator: bool = True,
     abort_after_steps: int | None = None,
     seed: int = 0,
+    kind: str = "ramp",
 ) -> Path:
     """Write one ramp run (up and down each cycle); returns its folder."""
     rng = np.random.default_rng(seed)
@@ -114,9 +115,10 @@ def make_run(
         hyst = 1.5 * math.sin(math.pi * sp / pmax) if direction == "down" else 0.0
         angle = k * cal_mean + hyst + rng.normal(0, 0.3) + 0.25 * c
         angle_ok = not (sp == 10 and direction == "up" and c == 1)  # one vision failure
+        angle_ok = angle_ok and kind != "block"  # the tip is held: no bending
         fN = FORCE_PER_KPA[shore] * cal_mean + rng.normal(0, 0.01) if force else None
         frame = ""
-        if frames:
+        if frames and kind != "block":
             frame = f"frames/step{i:03d}_t{t:08.3f}s.png"
             draw_frame(run / frame, angle, seed + i)
         steps.append([
@@ -125,7 +127,7 @@ def make_run(
             f"{angle:.3f}" if angle_ok else "", "true" if angle_ok else "false",
             f"{fN:.4f}" if fN is not None else "", "true", f"{t_start:.3f}", f"{t:.3f}", frame,
         ])  # fmt: skip
-        if not angle_ok:
+        if not angle_ok and kind != "block":
             events.append(f"{t0}.{i:03d}Z WARNING step {i}: no marker found, angle not measured")
     aborted = abort_after_steps is not None
     if aborted:
@@ -139,7 +141,7 @@ def make_run(
     manifest = {
         "schema_version": 1,
         "run_id": name,
-        "kind": "ramp",
+        "kind": kind,
         "status": "aborted" if aborted else "complete",
         "reason": "firmware fault OVERPRESSURE (monitor 31.4 kPa > 30 kPa)" if aborted else None,
         "started_utc": "2026-12-13T10:00:00Z",
@@ -209,3 +211,13 @@ def build_three_run_report(root: Path) -> dict:
     sim_path.write_text(json.dumps(sim_doc("70A")))
     html = write_report(runs, out=root / "out" / "report.html", sim=sim_path)
     return {"root": root, "runs": runs, "sim": sim_path, "html": html}
+
+
+_SHARED: dict[str, dict] = {}
+
+
+def shared_three_run_report(tmp_path_factory) -> dict:
+    """The three-run report, built once per test session for every report test module."""
+    if "three" not in _SHARED:
+        _SHARED["three"] = build_three_run_report(tmp_path_factory.mktemp("three"))
+    return _SHARED["three"]

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from _report_helpers import (
     SHORE_E,
-    build_three_run_report,
     make_run,
     parse_summary_table,
+    shared_three_run_report,
     sim_doc,
 )
 
@@ -27,7 +27,7 @@ from rig.report.sim import SimRunner, load_sim_file, prediction_from_doc
 
 @pytest.fixture(scope="module")
 def three(tmp_path_factory):
-    return build_three_run_report(tmp_path_factory.mktemp("three"))
+    return shared_three_run_report(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
@@ -269,3 +269,37 @@ def test_simulator_cache_keyed_by_design_and_code_version(tmp_path, monkeypatch)
     assert len(list((tmp_path / "sim").glob("*.json"))) == 3
     monkeypatch.setenv("SOFTBEND_CACHE", str(tmp_path / "env"))
     assert S.cache_root() == tmp_path / "env"
+
+
+def test_sim_auto_runs_the_simulator_once_then_reads_the_cache(tmp_path, monkeypatch):
+    import simulator
+
+    calls = []
+
+    def fake_solve(design, pressures_kPa, progress=None):
+        calls.append("path")
+        return FakeResult(pressures_kPa, 1.3)
+
+    def fake_force(design, pressures_kPa):
+        calls.append("force")
+        return [(p, 0.05 * p) for p in pressures_kPa]
+
+    monkeypatch.setattr(simulator, "solve_path", fake_solve, raising=False)
+    monkeypatch.setattr(simulator, "blocking_force", fake_force, raising=False)
+    ramp = make_run(tmp_path, "ramp", cycles=1, setpoints=(0, 10, 20), frames=False, force=False)
+    block = make_run(tmp_path, "block", cycles=1, setpoints=(0, 10, 20), kind="block", seed=2)
+    cache = tmp_path / "cache"
+    html = write_report([ramp, block], out=tmp_path / "a.html", sim="auto", cache_dir=cache)
+    doc = json.loads((tmp_path / "a_summary.json").read_text())
+    assert calls == ["path", "force"] and doc["sim"]["solves"] == 2
+    runs = {r["run_id"]: r for r in doc["runs"]}
+    assert runs["ramp"]["sim_source"] == "simulator" and runs["ramp"]["n_compared"] == 3
+    assert "a blocking-force run holds the tip" in " ".join(runs["block"]["missing"])
+    assert (tmp_path / "a_figures" / "block_force.svg").is_file()
+    assert not (tmp_path / "a_figures" / "block_angle.svg").exists()
+    assert "simulator blocking force" in html.read_text()
+    write_report([ramp], out=tmp_path / "b.html", sim="auto", cache_dir=cache)
+    doc = json.loads((tmp_path / "b_summary.json").read_text())
+    assert calls == ["path", "force"]  # nothing solved again
+    assert doc["sim"]["cache_hits"] == 1 and doc["runs"][0]["sim_source"] == "simulator (cached)"
+    assert doc["runs"][0]["max_abs_dev_pct"] == runs["ramp"]["max_abs_dev_pct"]

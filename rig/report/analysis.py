@@ -142,7 +142,10 @@ def missing_parts(run: Run) -> list[str]:
     if len(s) == 0:
         missing.append("no quasi-static steps (steps.csv empty or missing)")
     elif not s["angle_ok"].any():
-        missing.append("no valid bending angle at any step")
+        if run.manifest.get("kind") == "block":
+            missing.append("no bending angle: a blocking-force run holds the tip")
+        else:
+            missing.append("no valid bending angle at any step")
     if not frame_files(run):
         missing.append("no frames (no images were recorded or none of them is on disk)")
     if not (_has(s["force_N"]) or _has(smp["force_N"])):

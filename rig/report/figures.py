@@ -53,6 +53,7 @@ class Figure:
 def _render(fig: MplFigure, name: str, title: str, caption: str) -> Figure:
     png, svg = io.BytesIO(), io.StringIO()
     fig.savefig(png, format="png", dpi=PNG_DPI, metadata={"Software": None})
+    fig.set_layout_engine("none")  # laid out once by the PNG draw: the SVG keeps that layout
     fig.savefig(svg, format="svg", metadata={"Date": None, "Creator": None})
     return Figure(name, title, caption, png.getvalue(), svg.getvalue())
 

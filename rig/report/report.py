@@ -66,6 +66,16 @@ def _sim_pressures(run: Run) -> list[float]:
     return sorted({0.0, top, *sp})
 
 
+FORCE_POINTS = 6  # a blocking-force solve per pressure: a few are enough for the figure
+
+
+def _few(pressures: list[float], count: int) -> list[float]:
+    if len(pressures) <= count:
+        return pressures
+    idx = sorted({round(i * (len(pressures) - 1) / (count - 1)) for i in range(count)})
+    return [pressures[i] for i in idx]
+
+
 def _designs_differ(a: dict, b: dict) -> list[str]:
     out = []
     for k in ("n", "E_MPa", "L_mm", "R_mm", "m"):
@@ -105,7 +115,11 @@ def _predictions(runs, sim, cache_dir, log):
             notes.append("no pressures to simulate (the run has no steps)")
             continue
         try:
-            pred = runner.predict(run.design, pressures)
+            if run.manifest.get("kind") == "block":  # the tip is held: predict the force
+                pressures = _few(pressures, FORCE_POINTS)
+                pred = runner.predict_force(run.design, pressures)
+            else:
+                pred = runner.predict(run.design, pressures)
         except ImportError as exc:
             preds.append(None)
             notes.append(f"simulator not available ({exc})")
@@ -247,7 +261,8 @@ def write_report(run_dirs, out=None, sim="auto", *, cache_dir=None, log=None) ->
         dev = A.deviations(valid, pred)
         force = A.force_steps(run)
         figs = {}
-        figs["angle"] = F.angle_vs_pressure(run, valid, stats, pred, row, f"{slug}_angle")
+        if len(valid) or run.manifest.get("kind") != "block":
+            figs["angle"] = F.angle_vs_pressure(run, valid, stats, pred, row, f"{slug}_angle")
         if pred is not None and dev["dev_deg"].notna().any():
             figs["deviation"] = F.deviation(dev, f"{slug}_deviation")
         if len(run.samples):

@@ -102,9 +102,10 @@ def _find(doc, key):
 
 def prediction_from_doc(doc, source: str) -> Prediction:
     found = _points_of(doc)
-    if not found:
+    force = _find(doc, "blocking_force")
+    if not found and not (isinstance(force, list) and force):
         raise BadInput(f"{source}: no points with pressure_kPa and angle_deg in it")
-    pressures, angles = found
+    pressures, angles = found or ([], [])
     pairs = sorted(
         (p, a) for p, a in zip(pressures, angles) if math.isfinite(p) and math.isfinite(a)
     )
@@ -112,7 +113,6 @@ def prediction_from_doc(doc, source: str) -> Prediction:
     converged = _find(doc, "converged")
     if isinstance(last, int | float) and converged is False:
         pairs = [(p, a) for p, a in pairs if p <= last + 1e-9]
-    force = _find(doc, "blocking_force")
     force_pairs = []
     if isinstance(force, list):
         for item in force:
@@ -176,33 +176,27 @@ class SimRunner:
         self._memo: dict[str, Prediction] = {}
 
     def predict(self, design: dict, pressures_kPa: list[float]) -> Prediction:
-        import simulator  # noqa: F401  (ImportError: the simulator is not there)
+        """The bending-angle path of `design` at these pressures (solve_path)."""
+        return self._cached("path", design, pressures_kPa)
+
+    def predict_force(self, design: dict, pressures_kPa: list[float]) -> Prediction:
+        """The blocking force of `design` at these pressures (blocking_force)."""
+        return self._cached("force", design, pressures_kPa)
+
+    def _solve(self, what: str, d, pressures: list[float]) -> dict:
+        if what == "force":
+            from simulator import blocking_force
+
+            pairs = blocking_force(d, pressures)
+            return {
+                "points": [],
+                "blocking_force": [
+                    {"pressure_kPa": float(p), "force_N": float(f)} for p, f in pairs
+                ],
+            }
         from simulator import solve_path
 
-        d = _design_from_dict(design)
-        design_dict = d.to_dict() if hasattr(d, "to_dict") else dict(design)
-        code = simulator_code_version()
-        pressures = sorted({round(float(p), 4) for p in pressures_kPa})
-        key = cache_key(design_dict, pressures, code)
-        if key in self._memo:
-            return self._memo[key]
-        entry = self.root / f"{key}.json"
-        if entry.is_file():
-            try:
-                doc = json.loads(entry.read_text(encoding="utf-8"))
-                pred = prediction_from_doc(doc["result"], "simulator (cached)")
-                pred.design = design_dict
-                self.hits += 1
-                self._memo[key] = pred
-                self.log(f"simulator: cache hit {entry.name}")
-                return pred
-            except (OSError, ValueError, KeyError, BadInput):
-                pass  # a broken entry is recomputed
-        self.misses += 1
-        self.log(f"simulator: solving {len(pressures)} pressures up to {max(pressures):g} kPa")
-        t0 = time.perf_counter()
         res = solve_path(d, pressures_kPa=pressures)
-        wall = time.perf_counter() - t0
         result = res.to_dict() if hasattr(res, "to_dict") else None
         if not isinstance(result, dict) or _points_of(result) is None:
             result = {
@@ -214,10 +208,41 @@ class SimRunner:
                 "last_converged_kPa": getattr(res, "last_converged_kPa", None),
                 "reason": getattr(res, "reason", None),
             }
-        pred = prediction_from_doc(result, "simulator")
+        return result
+
+    def _cached(self, what: str, design: dict, pressures_kPa: list[float]) -> Prediction:
+        import simulator  # noqa: F401  (ImportError: the simulator is not there)
+
+        d = _design_from_dict(design)
+        design_dict = d.to_dict() if hasattr(d, "to_dict") else dict(design)
+        code = simulator_code_version()
+        pressures = sorted({round(float(p), 4) for p in pressures_kPa})
+        key = cache_key({"what": what, **design_dict}, pressures, code)
+        if key in self._memo:
+            return self._memo[key]
+        entry = self.root / f"{what}-{key}.json"
+        label = "simulator" if what == "path" else "simulator blocking force"
+        if entry.is_file():
+            try:
+                doc = json.loads(entry.read_text(encoding="utf-8"))
+                pred = prediction_from_doc(doc["result"], f"{label} (cached)")
+                pred.design = design_dict
+                self.hits += 1
+                self._memo[key] = pred
+                self.log(f"simulator: cache hit {entry.name}")
+                return pred
+            except (OSError, ValueError, KeyError, BadInput):
+                pass  # a broken entry is recomputed
+        self.misses += 1
+        self.log(f"simulator: {what} of {len(pressures)} pressures up to {max(pressures):g} kPa")
+        t0 = time.perf_counter()
+        result = self._solve(what, d, pressures)
+        wall = time.perf_counter() - t0
+        pred = prediction_from_doc(result, label)
         pred.design = design_dict
         doc = {
             "format": CACHE_FORMAT,
+            "what": what,
             "design": design_dict,
             "pressures_kPa": pressures,
             "code_version": code,

@@ -41,12 +41,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quick", action="store_true", help="small sets (a smoke run)")
 
 
-def frame_spec(i: int, n: int, rng: np.random.Generator) -> dict:
+def frame_spec(i: int, n: int, rng: np.random.Generator, resolutions=None) -> dict:
     """Parameters of frame i of n: stratified angle in 0-90 deg, random direction."""
     angle = 90.0 * (i + rng.uniform()) / n
     return {
         "angle_deg": angle * (1 if rng.uniform() < 0.5 else -1),
-        "resolution": RESOLUTIONS[i % 2],
+        "resolution": (resolutions or RESOLUTIONS)[i % len(resolutions or RESOLUTIONS)],
         "marker_px": float(rng.uniform(60, 120)),
         "noise": float(rng.uniform(0, 8)),
         "blur_px": float(rng.uniform(0, 1.5)),
@@ -114,25 +114,34 @@ def calibrated_camera(camera, views: int = 12, seed: int = 0):
     return cal, report
 
 
-def tilted_set(n: int, seed: int = 0, dist=(-0.12, 0.06, 0.0005, -0.0005, 0.0)) -> dict:
+def tilted_set(
+    n: int,
+    seed: int = 0,
+    dist=(-0.12, 0.06, 0.0005, -0.0005, 0.0),
+    resolutions=None,
+    views: int = 12,
+) -> dict:
     from vision.measure import AngleConfig, measure_angle
-    from vision.synth import render_frame
+    from vision.synth import Scene, render_frame
 
     rng = np.random.default_rng(seed + 1)
     cals = {}
     errs_cal, errs_raw, failed, tilts = [], [], [], []
     cal_rms = {}
     for i in range(n):
-        sp = frame_spec(i, n, rng)
+        sp = frame_spec(i, n, rng, resolutions)
         tilt = rng.uniform(2, 8)
         psi = rng.uniform(0, 2 * math.pi)
-        scene, cam = scene_camera(
-            sp["resolution"], sp["marker_px"],
-            tilt_x_deg=tilt * math.cos(psi), tilt_y_deg=tilt * math.sin(psi), dist=dist,
-        )  # fmt: skip
+        # one fixed camera per resolution (framed for the largest marker); the marker
+        # size varies through the scene
+        _, cam = scene_camera(sp["resolution"], 120.0)
+        scene = Scene(marker_mm=sp["marker_px"] / cam.px_per_mm)
+        cam = dataclasses.replace(
+            cam, tilt_x_deg=tilt * math.cos(psi), tilt_y_deg=tilt * math.sin(psi), dist=dist
+        )
         key = (cam.width, cam.height, round(cam.focal_px, 6))
         if key not in cals:
-            cals[key], rep = calibrated_camera(cam, seed=len(cals))
+            cals[key], rep = calibrated_camera(cam, views=views, seed=len(cals))
             cal_rms[f"{cam.width}x{cam.height}"] = round(rep["rms_px"], 4)
         img, truth = render_frame(
             sp["angle_deg"], camera=cam, scene=scene, seed=sp["seed"],

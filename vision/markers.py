@@ -27,6 +27,7 @@ def write_sheet(
     marker_mm: float = 20.0,
     labels=("base cover", "top cover"),
     board=None,
+    dpi: int = 600,
 ) -> Path:
     """Write an A4 sheet (PDF, PNG or SVG by suffix) and return its path.
 
@@ -89,7 +90,7 @@ def write_sheet(
     ax.text(15, y + 7, "50 mm", fontsize=9)
     if board is not None:
         _draw_board(ax, board, 15, y + 15, w_mm - 30, h_mm - y - 30)
-    fig.savefig(out, dpi=600 if out.suffix.lower() == ".png" else 300)
+    fig.savefig(out, dpi=dpi if out.suffix.lower() == ".png" else 300)
     plt.close(fig)
     return out
 

@@ -24,6 +24,7 @@ def register(subparsers) -> None:
         default=20.0,
         help="side of each marker's black square in mm (default 20)",
     )
+    p.add_argument("--dpi", type=int, default=600, help="resolution of a PNG sheet (default 600)")
     p.add_argument("--board", choices=["charuco", "chessboard"], help="also draw this board")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
@@ -32,6 +33,9 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from rig.errors import BadInput
     from vision.synth import ARUCO_DICTS
+
+    if not 50 <= args.dpi <= 2400:
+        raise BadInput("--dpi must be between 50 and 2400")
 
     if args.dictionary not in ARUCO_DICTS:
         raise BadInput(f"unknown ArUco dictionary {args.dictionary!r}")
@@ -52,7 +56,9 @@ def run(args) -> int:
 
         board = BoardSpec(kind=args.board, squares=(7, 5), square_mm=20.0)
     try:
-        path = write_sheet(args.out, args.dictionary, ids, args.marker_mm, board=board)
+        path = write_sheet(
+            args.out, args.dictionary, ids, args.marker_mm, board=board, dpi=args.dpi
+        )
     except (ValueError, OSError) as exc:
         raise BadInput(str(exc)) from None
     info = {

@@ -18,6 +18,8 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
+#include <sys/prctl.h>
+#include <sys/resource.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -46,7 +48,13 @@ static double analog_mV[2] = {1000, 0}; /* A0 defaults to 1 V = 0 kPa */
 static double speed = 1.0;
 static unsigned resets;
 static double slip; /* simulated seconds given up because the host could not keep pace */
-#define MAX_LAG_S 0.002
+static double max_lag_s = 0.002;
+
+static void sleep_noop(avr_t *a, avr_cycle_count_t how_long)
+{
+    (void)a;
+    (void)how_long;
+}
 
 static double wall_now(void)
 {
@@ -143,6 +151,8 @@ int main(int argc, char **argv)
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--speed") && i + 1 < argc)
             speed = atof(argv[++i]);
+        else if (!strcmp(argv[i], "--max-lag-ms") && i + 1 < argc)
+            max_lag_s = atof(argv[++i]) / 1000.0;
         else
             elf = argv[i];
     }
@@ -169,6 +179,7 @@ int main(int argc, char **argv)
     avr->frequency = F_CPU;
     avr->vcc = avr->avcc = avr->aref = 5000;
     avr->log = 0;
+    avr->sleep = sleep_noop; /* the default sleeps in real time per sleep; we pace here */
 
     uart_pty_init(avr, &pty);
     uart_pty_connect(&pty, '0');
@@ -177,10 +188,18 @@ int main(int argc, char **argv)
     fflush(stdout);
     fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
 
+    /* pacing wants short, punctual sleeps: no timer slack, and a small priority boost
+     * where allowed (ignored otherwise) */
+    prctl(PR_SET_TIMERSLACK, 1UL, 0, 0, 0);
+    if (setpriority(PRIO_PROCESS, 0, -5) != 0) {
+        /* not permitted: fine */
+    }
     t0 = wall_now();
     avr_cycle_count_t next_ctl = 0;
     for (;;) {
-        for (int i = 0; i < 1000; i++) {
+        /* run 100 us of simulated time, then pace */
+        avr_cycle_count_t slice_end = avr->cycle + F_CPU / 10000;
+        while (avr->cycle < slice_end) {
             avr_flashaddr_t pc = avr->pc;
             int st = avr_run(avr);
             if (pc != 0 && avr->pc == 0)
@@ -192,14 +211,14 @@ int main(int argc, char **argv)
         }
         double sim = (double)avr->cycle / F_CPU;
         double wall = (wall_now() - t0) * speed;
-        if (sim > wall + 0.0005) {
+        if (sim > wall + 0.001) {
             struct timespec ts = {0, (long)((sim - wall) / speed * 1e9)};
             nanosleep(&ts, NULL);
-        } else if (wall - sim > MAX_LAG_S) {
+        } else if (wall - sim > max_lag_s) {
             /* fell behind (host busy): let the lost time go instead of sprinting to catch
              * up, so firmware timing is never compressed against the wall clock */
-            slip += wall - sim - MAX_LAG_S;
-            t0 += (wall - sim - MAX_LAG_S) / speed;
+            slip += wall - sim - max_lag_s;
+            t0 += (wall - sim - max_lag_s) / speed;
         }
         if (avr->cycle >= next_ctl) { /* control channel and analog inputs every 1 ms */
             next_ctl = avr->cycle + F_CPU / 1000;

@@ -610,6 +610,11 @@ void app_poll(void)
     }
 }
 
+uint8_t app_rx_pending(void)
+{
+    return rx_head != rx_tail || rtv_flag;
+}
+
 static void send_telemetry(void)
 {
     uint16_t seq = tel_seq++;

@@ -13,6 +13,7 @@ void app_init(uint8_t reset_flags);
 void app_rx_byte(uint8_t b);     /* receive interrupt */
 uint8_t app_tx_pop(uint8_t *b);  /* transmit interrupt: 1 if a byte was taken */
 void app_poll(void);             /* main loop: handle received lines */
+uint8_t app_rx_pending(void);    /* bytes or a vent request wait for app_poll */
 void app_tick(uint16_t mon_adc, uint16_t a1_adc); /* main loop, once per millisecond */
 
 /* for host unit tests */

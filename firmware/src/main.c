@@ -2,6 +2,7 @@
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 
@@ -136,6 +137,7 @@ int main(void)
     uint32_t last_ms = 0;
 
     hw_init();
+    set_sleep_mode(SLEEP_MODE_IDLE);
     wdt_enable(WDTO_250MS);
     sei();
     app_init(reset_flags);
@@ -156,5 +158,15 @@ int main(void)
             app_tick(adc[ADC_CH_MONITOR], adc[ADC_CH_FORCE]);
             app_poll();
         }
+        /* Idle until the next interrupt (UART byte, 1 ms tick): Timer1 PWM, the UART and
+         * the watchdog keep running. sei; sleep is atomic on the AVR, so no wake-up is lost. */
+        cli();
+        if (!app_rx_pending() && last_ms == ms_now) {
+            sleep_enable();
+            sei();
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
     }
 }

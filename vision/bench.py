@@ -226,16 +226,21 @@ def motion_set(n: int, seed: int = 0) -> dict:
     return {"n": n, "rejected": rejected, "with_result": _stats(ok_errs)}
 
 
-def _fps(fn, frames, min_s: float = 0.6) -> float:
+def _fps(fn, frames, min_s: float = 0.6) -> tuple[float, float]:
+    """(frames per wall-clock second, frames per CPU second of this process).
+
+    The benchmark runs single-threaded, so CPU time is the thread's own time: on a shared
+    machine it is the fairer figure; both are reported."""
     fn(frames[0])
-    count, t0 = 0, time.perf_counter()
+    count, t0, c0 = 0, time.perf_counter(), time.process_time()
     while True:
         for f in frames:
             fn(f)
         count += len(frames)
         dt = time.perf_counter() - t0
         if dt >= min_s:
-            return round(count / dt, 1)
+            dc = max(time.process_time() - c0, 1e-9)
+            return round(count / dt, 1), round(count / dc, 1)
 
 
 def speed(quick: bool = False) -> dict:
@@ -254,19 +259,32 @@ def speed(quick: bool = False) -> dict:
         ]
         out[f"render_{tag}_fps"] = round(len(frames) / (time.perf_counter() - t0), 1)
         cfg = AngleConfig(marker_mm=scene.marker_mm)
-        out[f"aruco_full_{tag}_fps"] = _fps(lambda f, c=cfg: measure_angle(f, c), frames)
+        out[f"aruco_full_{tag}_fps"], out[f"aruco_full_{tag}_fps_cpu"] = _fps(
+            lambda f, c=cfg: measure_angle(f, c), frames
+        )
         tracker = AngleTracker(cfg)
 
         def tracked(f, tr=tracker):
             return tr.measure(f)
 
-        out[f"aruco_tracked_{tag}_fps"] = _fps(tracked, frames)
+        out[f"aruco_tracked_{tag}_fps"], out[f"aruco_tracked_{tag}_fps_cpu"] = _fps(tracked, frames)
         out[f"aruco_tracked_{tag}_share"] = round(
             tracker.tracked_frames / max(tracker.tracked_frames + tracker.full_frames, 1), 3
         )
         scfg = AngleConfig(method="silhouette", marker_mm=scene.marker_mm)
-        out[f"silhouette_{tag}_fps"] = _fps(lambda f, c=scfg: measure_angle(f, c), frames)
+        out[f"silhouette_{tag}_fps"], out[f"silhouette_{tag}_fps_cpu"] = _fps(
+            lambda f, c=scfg: measure_angle(f, c), frames
+        )
     return out
+
+
+def _load():
+    try:
+        import os
+
+        return round(os.getloadavg()[0], 2)
+    except (OSError, AttributeError):
+        return None
 
 
 def run(args) -> dict:
@@ -291,11 +309,15 @@ def run(args) -> dict:
         "aruco_tracked_1080p_fps": sp["aruco_tracked_1080p_fps"],
         "silhouette_1080p_fps": sp["silhouette_1080p_fps"],
     }
+    cpu = {k: sp[k + "_cpu"] for k in measured if k.endswith("fps")}
     checks = {}
     for k, goal in TARGETS.items():
         v = measured[k]
         passed = v is not None and (v >= goal if k.endswith("fps") else v <= goal)
         checks[k] = {"measured": v, "goal": goal, "met": bool(passed)}
+        if k in cpu:  # speed: wall clock (above) and CPU time of the single thread
+            checks[k]["measured_cpu"] = cpu[k]
+            checks[k]["met_cpu"] = bool(cpu[k] >= goal)
     checks["negatives_without_result"] = {
         "measured": neg["with_result"],
         "goal": 0,
@@ -312,4 +334,5 @@ def run(args) -> dict:
         "targets": checks,
         "all_targets_met": all(c["met"] for c in checks.values()),
         "wall_s": round(time.perf_counter() - t_start, 1),
+        "load_average_1min": _load(),
     }

@@ -320,8 +320,9 @@ def refine_marker(
     wgt = good.astype(np.float64)
     c, dl, nl = _tls4(ep, wgt)
     res = np.einsum("enk,ek->en", ep - c[:, None, :], nl)
-    mad = np.array([np.median(np.abs(res[i][good[i]])) for i in range(4)])
-    keep = good & (np.abs(res) <= np.maximum(4.5 * mad, 0.25)[:, None])
+    absr = np.abs(res)
+    mabs = (absr * good).sum(1) / np.maximum(good.sum(1), 1)
+    keep = good & (absr <= np.maximum(3.5 * mabs, 0.25)[:, None])
     c, dl, nl = _tls4(ep, keep.astype(np.float64))
     res = np.einsum("enk,ek->en", ep - c[:, None, :], nl)
     inl = keep.sum(1) / np.maximum(good.sum(1), 1)
@@ -354,19 +355,20 @@ def refine_marker(
     e2 = (refined[3] - refined[0] + refined[2] - refined[1]) / 2
     sv = np.linalg.svd(np.array([e1, e2]), compute_uv=False)
     tilt = float(np.degrees(np.arccos(np.clip(sv[1] / sv[0], 0, 1))))
-    wmed = max(float(np.median(width[i][good[i]])) for i in range(4))
+    wm = np.clip(width, 0, 2 * reach)
+    wmed = float(((wm * good).sum(1) / np.maximum(good.sum(1), 1)).max())
     return {
         "corners": refined,
         "side": float(np.mean(np.linalg.norm(refined - np.roll(refined, -1, 0), axis=1))),
         "angle_img_rad": mean,  # clockwise positive (image y down)
         "rms": float(rms.max()),
         "width": wmed,
-        "contrast": float(np.median(contrast)),
+        "contrast": float(contrast.mean()),
         "shift": shift,
         "spread": spread,
         "tilt": tilt,
-        "lo": float(np.median(lo)),
-        "hi": float(np.median(hi)),
+        "lo": float(lo.mean()),
+        "hi": float(hi.mean()),
     }, None
 
 
@@ -570,11 +572,13 @@ class AngleTracker:
         self.config = config or AngleConfig()
         self.margin = margin
         self.last: dict[str, np.ndarray] = {}
+        self.prev: dict[str, np.ndarray] = {}
         self.tracked_frames = 0
         self.full_frames = 0
 
     def reset(self) -> None:
         self.last = {}
+        self.prev = {}
 
     def _track(self, image: np.ndarray) -> AngleResult | None:
         """Re-measure the markers where they were; None if that does not work cleanly."""
@@ -592,8 +596,10 @@ class AngleTracker:
             crop = to_gray(np.ascontiguousarray(image[y0:y1, x0:x1]))
             off = np.array([x0, y0], float)
             guess = c - off
+            if role in self.prev:  # constant-velocity prediction
+                guess = guess + (c - self.prev[role])
             info, _ = refine_marker(crop, guess, cfg, names[role], off)
-            if info is not None and info["shift"] > 0.15 * side / marker_modules(cfg.dictionary):
+            if info is not None and info["shift"] > 0.3 * side / marker_modules(cfg.dictionary):
                 info, _ = refine_marker(crop, info["corners"] - off, cfg, names[role], off)
             if info is None:
                 return None
@@ -627,12 +633,11 @@ class AngleTracker:
             res = _aruco(gray, cfg)
             self.full_frames += 1
         if res.ok:
-            self.last = {
-                "base": np.array(res.base.corners_px),
-                "tip": np.array(res.tip.corners_px),
-            }
+            new = {"base": np.array(res.base.corners_px), "tip": np.array(res.tip.corners_px)}
+            self.prev = self.last if len(self.last) == 2 else {}
+            self.last = new
         else:
-            self.last = {}
+            self.last, self.prev = {}, {}
         return res
 
 

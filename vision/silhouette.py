@@ -20,27 +20,71 @@ from vision.measure import AngleConfig, AngleResult, _fail, _fit_line, _wrap
 TUBE_RADIUS_MM = 15.0
 
 
-def _mask(gray: np.ndarray, config: AngleConfig) -> np.ndarray:
+def _segment(gray, bg, ksize: int, thr=None):
+    """Bright-actuator mask; returns (mask, (threshold, diff threshold))."""
+    g = cv2.GaussianBlur(gray, (ksize, ksize), 0)
+    if thr is None:
+        t_b, _ = cv2.threshold(g, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        t_d = None
+    else:
+        t_b, t_d = thr
+    _, m = cv2.threshold(g, t_b, 255, cv2.THRESH_BINARY)
+    if bg is not None:
+        diff = cv2.absdiff(g, cv2.GaussianBlur(bg, (ksize, ksize), 0))
+        if t_d is None:
+            t_d, _ = cv2.threshold(diff, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        _, md = cv2.threshold(diff, t_d, 255, cv2.THRESH_BINARY)
+        m = cv2.bitwise_and(m, md)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ksize, ksize))
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    return m, (t_b, t_d)
+
+
+def _tube_region(gray: np.ndarray, config: AngleConfig):
+    """Find the tube on a 1/4 size copy, then segment only its region at full size.
+
+    Returns (mask of the tube component in the region, x0, y0) or an error string."""
+    bg = None
     if config.background is not None:
         from vision.measure import to_gray
 
         bg = to_gray(config.background)
         if bg.shape != gray.shape:
-            raise ValueError("background frame has a different size")
-        diff = cv2.absdiff(cv2.GaussianBlur(gray, (5, 5), 0), cv2.GaussianBlur(bg, (5, 5), 0))
-        _, m = cv2.threshold(diff, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        # keep only the bright part (the tube and plates), not the dark covers
-        _, bright = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        m = cv2.bitwise_and(m, bright)
-    else:
-        g = cv2.GaussianBlur(gray, (5, 5), 0)
-        if config.silhouette_threshold is not None:
-            _, m = cv2.threshold(g, config.silhouette_threshold, 255, cv2.THRESH_BINARY)
-        else:
-            _, m = cv2.threshold(g, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
-    return m
+            return "background frame has a different size"
+    f = 4
+    small = cv2.resize(gray, None, fx=1 / f, fy=1 / f, interpolation=cv2.INTER_AREA)
+    bg_s = (
+        None
+        if bg is None
+        else cv2.resize(bg, None, fx=1 / f, fy=1 / f, interpolation=cv2.INTER_AREA)
+    )
+    thr = None
+    if config.silhouette_threshold is not None:
+        thr = (float(config.silhouette_threshold), None)
+    m_s, thr = _segment(small, bg_s, 3, thr)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m_s, connectivity=8)
+    if n < 2:
+        return "no actuator found against the background"
+    idx = int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) + 1
+    x, y, w, h, area = stats[idx]
+    if area * f * f < 0.002 * gray.size:
+        return "actuator silhouette too small"
+    pad = 3
+    x0, y0 = max((x - pad) * f, 0), max((y - pad) * f, 0)
+    x1 = min((x + w + pad) * f, gray.shape[1])
+    y1 = min((y + h + pad) * f, gray.shape[0])
+    roi = gray[y0:y1, x0:x1]
+    m, _ = _segment(roi, None if bg is None else bg[y0:y1, x0:x1], 5, thr)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n < 2:
+        return "no actuator found against the background"
+    idx = int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) + 1
+    x, y, w, h, _ = stats[idx]
+    gx0, gy0 = x0 + x, y0 + y
+    if gx0 == 0 or gy0 == 0 or gx0 + w >= gray.shape[1] or gy0 + h >= gray.shape[0]:
+        return "actuator silhouette touches the image border"
+    sub = (labels[y : y + h, x : x + w] == idx).astype(np.uint8)
+    return sub, gx0, gy0
 
 
 def _circle_fit(p: np.ndarray):
@@ -62,22 +106,10 @@ def _circle_fit(p: np.ndarray):
 
 def measure_silhouette(gray: np.ndarray, config: AngleConfig) -> AngleResult:
     method = "silhouette"
-    try:
-        mask = _mask(gray, config)
-    except ValueError as exc:
-        return _fail(method, str(exc))
-    # work on a downscaled mask for the component search, full resolution for the contour
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n < 2:
-        return _fail(method, "no actuator found against the background")
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    idx = int(np.argmax(areas)) + 1
-    x, y, w, h, area = stats[idx]
-    if area < 0.002 * gray.size:
-        return _fail(method, "actuator silhouette too small")
-    if x == 0 or y == 0 or x + w >= gray.shape[1] or y + h >= gray.shape[0]:
-        return _fail(method, "actuator silhouette touches the image border")
-    sub = (labels[y : y + h, x : x + w] == idx).astype(np.uint8)
+    found = _tube_region(gray, config)
+    if isinstance(found, str):
+        return _fail(method, found)
+    sub, x, y = found
     sub = cv2.copyMakeBorder(sub, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     cont = max(contours, key=len).reshape(-1, 2).astype(np.float64) + np.array([x - 1, y - 1])

@@ -289,3 +289,15 @@ def test_scene_camera_marker_size():
     _, truth = render_frame(45.0, camera=cam, scene=scene)
     assert truth.marker_px == pytest.approx(100.0, rel=0.03)
     assert truth.tip.visible
+
+
+def test_centerline_bending_in_y_z_plane_is_turned_into_view():
+    # the simulator may bend toward -y; the camera looks along y, so the renderer turns
+    # the bending plane into x-z (toward -x here) instead of drawing it edge-on
+    cl = arc_centerline(35.0, 80.0, 9)
+    cl_y = np.column_stack([np.zeros(len(cl)), -cl[:, 0], cl[:, 2]])
+    img, truth = render_frame(centerline_mm=cl_y, seed=2)
+    assert truth.angle_deg == pytest.approx(35.0, abs=0.05)
+    assert truth.signed_angle_deg == pytest.approx(35.0, abs=0.05)  # toward -x: CCW
+    r = measure_angle(img)
+    assert r.ok and r.signed_angle_deg == pytest.approx(truth.signed_angle_deg, abs=0.1)

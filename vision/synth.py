@@ -207,6 +207,27 @@ def arc_centerline(angle_deg: float, length_mm: float = 80.0, samples: int = 41)
     )
 
 
+def bending_plane_to_xz(cl: np.ndarray) -> tuple[np.ndarray, float]:
+    """Turn a centerline about z so that it bends in the x-z plane (the camera's view).
+
+    The bending direction (largest lateral offset from the base) goes to +x or -x, keeping
+    the sign of its larger component: bending toward -y (say) is drawn toward -x.
+    Returns (turned centerline, rotation in deg)."""
+    lat = cl[:, :2] - cl[0, :2]
+    i = int(np.argmax(np.linalg.norm(lat, axis=1)))
+    r = float(np.linalg.norm(lat[i]))
+    if r < 1e-6:
+        return cl, 0.0
+    ux, uy = lat[i] / r
+    sign = math.copysign(1.0, ux if abs(ux) >= abs(uy) else uy)
+    rot = math.atan2(0.0, sign) - math.atan2(uy, ux)
+    c, s_ = math.cos(rot), math.sin(rot)
+    out = cl.copy()
+    out[:, 0] = cl[0, 0] + c * lat[:, 0] - s_ * lat[:, 1]
+    out[:, 1] = cl[0, 1] + s_ * lat[:, 0] + c * lat[:, 1]
+    return out, math.degrees(rot)
+
+
 def _end_tangent(xz: np.ndarray) -> np.ndarray:
     """Second-order one-sided tangent at xz[0] (pointing along the curve)."""
     if len(xz) < 3:
@@ -229,7 +250,15 @@ def _resample(
     """Resample by arc length in the x-z plane; returns points (x,z), tangents, length."""
     xz = np.asarray(cl, float)[:, [0, 2]]
     seg = np.linalg.norm(np.diff(xz, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-9])
+    # drop near-duplicate points (e.g. a tip node on top of the last ring's centroid): a
+    # tiny last segment would decide the end tangent
+    tol = 0.02 * float(np.median(seg)) if len(seg) else 0.0
+    keep = [0]
+    for i in range(1, len(xz)):
+        if np.linalg.norm(xz[i] - xz[keep[-1]]) > max(tol, 1e-9):
+            keep.append(i)
+    if len(keep) > 1 and np.linalg.norm(xz[-1] - xz[keep[-1]]) > 0 and keep[-1] != len(xz) - 1:
+        keep[-1] = len(xz) - 1  # keep the true tip as the last point
     xz = xz[keep]
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xz, axis=0), axis=1))])
     total = float(s[-1])
@@ -489,6 +518,7 @@ def render_frame(
         cl = np.asarray(centerline_mm, float)
         if cl.ndim != 2 or cl.shape[1] != 3 or len(cl) < 2:
             raise ValueError("centerline_mm must be an (N,3) array with N >= 2")
+        cl, plane_rot = bending_plane_to_xz(cl)
         kappa = None
     pts, tan, total = _resample(cl, 48, ends)
     t_base, t_tip = tan[0], tan[-1]
@@ -662,7 +692,10 @@ def render_frame(
         centerline_px=camera.project(cl3),
         camera=camera,
         scene=scene,
-        extras={"mount_error_deg": mount_error_deg},
+        extras={
+            "mount_error_deg": mount_error_deg,
+            "plane_rotation_deg": plane_rot if centerline_mm is not None else 0.0,
+        },
     )
     return img, truth
 

@@ -38,7 +38,7 @@ def draw_frame(path: Path, angle_deg: float, seed: int) -> None:
 
     rng = np.random.default_rng(seed)
     img = np.full((150, 200, 3), 200, np.uint8)
-    img = (img + rng.normal(0, 6, img.shape)).clip(0, 255).astype(np.uint8)
+    img += rng.integers(0, 12, size=(150, 200, 1), dtype=np.uint8)  # sensor noise
     base = np.array([100.0, 140.0])
     theta = math.radians(angle_deg)
     pts = []
@@ -202,11 +202,16 @@ def parse_summary_table(html_text: str) -> dict[tuple[str, str], str]:
 
 
 def build_three_run_report(root: Path) -> dict:
-    """Shore 70A, 80A and 90A runs (2 cycles each) reported with a simulate --json file."""
+    """Shore 70A, 80A and 90A runs (2 cycles each; frames only in the 70A run) reported with
+    a simulate --json file of the 70A design."""
     from rig.report import write_report
 
     root = Path(root)
-    runs = [make_run(root, f"ramp-{s}", shore=s, seed=i) for i, s in enumerate(SHORE_E)]
+    # frames only in the 70A run: the 80A and 90A runs are "runs without frames"
+    runs = [
+        make_run(root, f"ramp-{s}", shore=s, seed=i, frames=s == "70A")
+        for i, s in enumerate(SHORE_E)
+    ]
     sim_path = root / "sim70A.json"
     sim_path.write_text(json.dumps(sim_doc("70A")))
     html = write_report(runs, out=root / "out" / "report.html", sim=sim_path)

@@ -131,8 +131,9 @@ def test_report_files_beside_the_html_and_nothing_outside(three):
     figdir = out.parent / "report_figures"
     pngs = sorted(figdir.glob("*.png"))
     svgs = sorted(figdir.glob("*.svg"))
-    # per run: angle, deviation, pressure, force, frames; plus the overlay
-    assert len(pngs) == len(svgs) == 3 * 5 + 1
+    # per run: angle, deviation, pressure, force (+ frames in the 70A run); the overlay
+    assert len(pngs) == len(svgs) == 3 * 4 + 1 + 1
+    assert {p.stem for p in pngs if "frames" in p.stem} == {"ramp-70A_frames"}
     assert {p.stem for p in pngs} == {s.stem for s in svgs}
     import cv2
 
@@ -157,6 +158,8 @@ def test_report_shows_paper_numbers_overlay_and_metadata(three):
         assert text in html, text
     for run in three["runs"]:
         assert f'id="run-{run.name}"' in html
+    section = html[html.index('id="run-ramp-80A"') : html.index('id="run-ramp-90A"')]
+    assert "no frames" in section  # said where it is missing
     assert "SMC ITV2050" in html and "firmware_version" in html and "c37547d" in html
     assert "offset_kPa" in html  # calibration
     # a sim file of the 70A design is flagged when used for the 80A and 90A runs

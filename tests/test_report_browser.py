@@ -66,7 +66,7 @@ def test_every_image_loads_and_nothing_is_requested_from_outside(three, tmp_path
     assert ((img[..., 0] == 0xE1) & (img[..., 1] == 0xF8) & (img[..., 2] == 0xFF)).sum() > 5000
     check = load_check(res.stdout)
     assert check["state"] == "ok", check
-    assert int(check["images-total"]) == n_img == 16
+    assert int(check["images-total"]) == n_img == 14
     assert int(check["images-loaded"]) == n_img
     assert check["outside-requests"] == "0"
     assert "Bending actuator: simulation vs experiment" in res.stdout

@@ -14,6 +14,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import matplotlib.lines  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure as MplFigure  # noqa: E402
@@ -37,6 +38,7 @@ matplotlib.rcParams.update(
 UP, DOWN = "#1f77b4", "#d62728"
 SIM = "#222222"
 PNG_DPI = 130
+PAD_IN = 0.12  # margin: constrained layout misplaces a y label beside hidden tick labels
 FRAME_PX = 480  # width of a frame in the strip, pixels
 BRANCH_STYLE = {"up": (UP, "^", "up"), "down": (DOWN, "v", "down")}
 
@@ -52,7 +54,10 @@ class Figure:
 
 def _render(fig: MplFigure, name: str, title: str, caption: str) -> Figure:
     png, svg = io.BytesIO(), io.StringIO()
-    fig.savefig(png, format="png", dpi=PNG_DPI, metadata={"Software": None})
+    fig.savefig(
+        png, format="png", dpi=PNG_DPI, metadata={"Software": None},
+        pil_kwargs={"compress_level": 3},  # a little larger, much faster than the default 6
+    )  # fmt: skip
     fig.set_layout_engine("none")  # laid out once by the PNG draw: the SVG keeps that layout
     fig.savefig(svg, format="svg", metadata={"Date": None, "Creator": None})
     return Figure(name, title, caption, png.getvalue(), svg.getvalue())
@@ -60,6 +65,7 @@ def _render(fig: MplFigure, name: str, title: str, caption: str) -> Figure:
 
 def _new(w=7.5, h=4.2, rows=1, cols=1, **kw):
     fig = MplFigure(figsize=(w, h), layout="constrained")
+    fig.get_layout_engine().set(w_pad=PAD_IN, h_pad=PAD_IN)
     axes = fig.subplots(rows, cols, **kw)
     return fig, axes
 
@@ -338,6 +344,7 @@ def frame_strip(
     n = len(images)
     aspect = max(img.shape[0] / img.shape[1] for _, img in images)
     fig = MplFigure(figsize=(7.5, 7.5 / n * aspect + 0.45), layout="constrained")
+    fig.get_layout_engine().set(w_pad=PAD_IN, h_pad=PAD_IN)
     axes = np.atleast_1d(fig.subplots(1, n))
     for ax, (i, img) in zip(axes, images):
         ax.imshow(img)
@@ -385,47 +392,49 @@ def frame_strip(
 def overlay(
     runs: list[tuple[Run, dict, pd.DataFrame, Prediction | None, pd.DataFrame]], name: str
 ) -> Figure:
-    has_force = any(len(f) for *_, f in runs)
-    fig, axes = _new(w=7.5, h=4.2, rows=1, cols=2 if has_force else 1)
-    axes = np.atleast_1d(axes)
-    ax = axes[0]
+    blocks = [x for x in runs if x[0].manifest.get("kind") == "block"]
+    force_runs = blocks or runs  # a ramp's tip is free: its force is not a blocking force
+    has_force = any(len(x[4]) for x in force_runs)
+    has_angle = any(len(x[2]) for x in runs)
+    ncols = int(has_angle) + int(has_force) or 1
+    fig, axes = _new(w=7.5, h=4.0 + 0.2 * len(runs), rows=1, cols=ncols)
+    axes = list(np.atleast_1d(axes))
+    ax = axes[0] if has_angle else None
+    fax = axes[-1] if has_force else None
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    handles = []
     for k, (run, row, valid, pred, f) in enumerate(runs):
         c = colors[k % len(colors)]
-        label = row.get("hardness") or row["run_id"]
-        label = f"{run.run_id}: {row['design']}" if len(runs) <= 4 else label
-        if len(valid):
+        label = f"{run.run_id}: {row['design']}"
+        handles.append(matplotlib.lines.Line2D([], [], color=c, marker="o", ms=4, label=label))
+        if ax is not None and len(valid):
             g = valid.assign(sp=valid["setpoint_kPa"].round(3)).groupby(["direction", "sp"])
             m = g[["pressure_kPa", "angle_deg"]].mean().reset_index()
             for direction, ls in (("up", "-"), ("down", "--")):
                 mm = m[m["direction"] == direction].sort_values("sp")
                 if len(mm):
-                    ax.plot(
-                        mm["pressure_kPa"],
-                        mm["angle_deg"],
-                        ls,
-                        marker="o",
-                        ms=3,
-                        color=c,
-                        label=label if direction == "up" else None,
-                    )
-        if pred is not None and len(pred.pressures_kPa):
+                    ax.plot(mm["pressure_kPa"], mm["angle_deg"], ls, marker="o", ms=3, color=c)
+        if ax is not None and pred is not None and len(pred.pressures_kPa):
             ax.plot(pred.pressures_kPa, pred.angles_deg, ":", color=c, lw=1.8)
-        if len(f) and has_force:
-            axes[1].plot(
-                f["pressure_kPa"], f["force_N"], "o", ms=3, color=c, alpha=0.7, label=label
-            )
-    ax.plot([], [], ":", color="k", label="simulator (dotted)")
-    ax.plot([], [], "--", color="k", label="down branch (dashed)")
-    ax.set_xlabel("measured pressure (kPa)")
-    ax.set_ylabel("bending angle (deg)")
-    ax.set_title("Bending angle, all runs")
-    ax.legend(loc="upper left", fontsize=7)
-    if has_force:
-        axes[1].set_xlabel("measured pressure (kPa)")
-        axes[1].set_ylabel("blocking force (N)")
-        axes[1].set_title("Blocking force, all runs")
-        axes[1].legend(loc="upper left", fontsize=7)
+        if fax is not None and any(run is x[0] for x in force_runs) and len(f):
+            fax.plot(f["pressure_kPa"], f["force_N"], "o", ms=3, color=c, alpha=0.7)
+            if pred is not None and pred.force:
+                p, F_ = zip(*sorted(pred.force))
+                fax.plot(p, F_, ":", color=c, lw=1.8)
+    handles += [
+        matplotlib.lines.Line2D([], [], color="k", ls="-", label="measured, up"),
+        matplotlib.lines.Line2D([], [], color="k", ls="--", label="measured, down"),
+        matplotlib.lines.Line2D([], [], color="k", ls=":", lw=1.8, label="simulator"),
+    ]
+    if ax is not None:
+        ax.set_xlabel("measured pressure (kPa)")
+        ax.set_ylabel("bending angle (deg)")
+        ax.set_title("Bending angle, all runs")
+    if fax is not None:
+        fax.set_xlabel("measured pressure (kPa)")
+        fax.set_ylabel("blocking force (N)")
+        fax.set_title("Blocking force" + (", block runs" if blocks else ", all runs"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=7.5)
     caption = (
         "All runs overlaid: mean angle over cycles per setpoint (solid: up, dashed: down), each "
         "run's simulator prediction (dotted, same colour), and the blocking forces."

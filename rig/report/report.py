@@ -66,6 +66,7 @@ def _sim_pressures(run: Run) -> list[float]:
     return sorted({0.0, top, *sp})
 
 
+FREE_TIP_N = 0.05  # a ramp whose tip force stays below this had a free tip
 FORCE_POINTS = 6  # a blocking-force solve per pressure: a few are enough for the figure
 
 
@@ -267,7 +268,17 @@ def write_report(run_dirs, out=None, sim="auto", *, cache_dir=None, log=None) ->
             figs["deviation"] = F.deviation(dev, f"{slug}_deviation")
         if len(run.samples):
             figs["tracking"] = F.pressure_tracking(run, f"{slug}_pressure")
-        if len(force):
+        free_tip = (
+            run.manifest.get("kind") == "ramp"
+            and len(force)
+            and float(force["force_N"].abs().max()) < FREE_TIP_N
+        )
+        if free_tip:
+            missing.append(
+                f"tip force below {FREE_TIP_N:g} N throughout: the tip was free, so no blocking "
+                "force (that comes from a block run)"
+            )
+        elif len(force):
             figs["force"] = F.force_vs_pressure(run, force, pred, row, f"{slug}_force")
         files = dict(A.frame_files(run))
         if files:

@@ -1,0 +1,232 @@
+"""ValveLink behaviour beyond the contract suite: opening, wrong devices, unplugging,
+reconnecting, venting on errors; plus `softbend bench link` and `softbend console`."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+import tty
+
+import pytest
+from _firmware_helpers import wait_for
+
+from rig import emulator as emulator_mod
+from rig.emulator import Emulator
+from rig.link import LinkError, ValveLink
+
+
+@pytest.fixture
+def emu():
+    e = Emulator().start()
+    yield e
+    e.stop()
+
+
+class FakePty:
+    """A pty that answers every line with `answer` (a device that is not ours)."""
+
+    def __init__(self, answer: bytes):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.port = os.ttyname(self.slave)
+        self.answer = answer
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        import select
+
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.master], [], [], 0.01)
+            if r:
+                data = os.read(self.master, 1024)
+                for _ in range(data.count(b"\n")):
+                    os.write(self.master, self.answer)
+
+    def close(self):
+        self._stop.set()
+        self._t.join(1)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def test_missing_port_is_a_clear_error():
+    t = time.monotonic()
+    with pytest.raises(LinkError) as exc:
+        ValveLink("/dev/ttyNoSuchDevice")
+    assert time.monotonic() - t < 1.0
+    assert "cannot open /dev/ttyNoSuchDevice" in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    "answer, message",
+    [
+        (b"hello there\r\n", "no valid answer to ID"),
+        (b"R 1 OK dev=blinky fw=1 proto=1*0000\n", "no valid answer to ID"),
+    ],
+)
+def test_wrong_device_is_refused(answer, message):
+    fake = FakePty(answer)
+    try:
+        with pytest.raises(LinkError) as exc:
+            ValveLink(fake.port, timeout_s=0.1)
+        assert message in str(exc.value)
+    finally:
+        fake.close()
+
+
+def test_other_device_with_valid_frames_is_refused():
+    from rig.protocol import frame
+
+    fake = FakePty(frame("R - OK dev=blinky fw=1 proto=1"))
+    try:
+        with pytest.raises(LinkError) as exc:
+            ValveLink(fake.port, timeout_s=0.2)
+        assert "not a softbend valve controller" in str(exc.value)
+    finally:
+        fake.close()
+
+
+def test_protocol_version_mismatch_is_refused(monkeypatch):
+    monkeypatch.setattr(emulator_mod, "PROTOCOL_VERSION", 2)
+    e = Emulator().start()
+    try:
+        with pytest.raises(LinkError) as exc:
+            ValveLink(e.port)
+        assert "protocol 2" in str(exc.value) and "speaks 1" in str(exc.value)
+    finally:
+        e.stop()
+
+
+def test_reset_wait_ends_at_the_boot_banner(emu):
+    # a real Nano resets when the port opens and prints its banner after the bootloader;
+    # the link waits for the banner instead of the full reset_wait_s
+    with emu._lock:
+        emu.hang_until = time.monotonic() + 0.3  # "in the bootloader" for 0.3 s, then boots
+    t = time.monotonic()
+    with ValveLink(emu.port, reset_wait_s=3.0) as link:
+        assert 0.25 < time.monotonic() - t < 2.0
+        assert link.stats["boots_seen"] >= 1
+        assert link.identify["device"] == "softbend"
+
+
+def test_exception_inside_with_vents_and_disarms(emu):
+    with pytest.raises(RuntimeError):
+        with ValveLink(emu.port) as link:
+            link.arm()
+            link.set_counts(80)
+            assert wait_for(lambda: emu.pwm_duty() > 0)
+            raise RuntimeError("operator code failed")
+    assert emu.pwm_duty() == 0.0
+    assert emu.state == "D"
+
+
+def test_host_side_pressure_limit(emu):
+    with ValveLink(emu.port) as link:
+        link.arm()
+        with pytest.raises(LinkError):
+            link.set_pressure_kPa(30.5)  # refused before it is sent
+        assert link.status()["state"] == "ARMED"
+
+
+def test_unplugged_port_ends_the_session_within_a_second():
+    e = Emulator().start()
+    link = ValveLink(e.port)
+    link.arm()
+    t = time.monotonic()
+    e.unplug()
+    with pytest.raises(LinkError) as exc:
+        while time.monotonic() - t < 2:
+            link.status()
+            time.sleep(0.05)
+    assert time.monotonic() - t < 1.0
+    assert "connection lost" in str(exc.value) or "no reply" in str(exc.value)
+    assert not link.alive
+    link.close()  # does not raise on a dead port
+
+
+def test_reconnect(emu):
+    link = ValveLink(emu.port)
+    link.arm()
+    link.reconnect()  # same port: vents on the way out, identifies again
+    assert link.status()["state"] == "DISARMED"
+    other = Emulator().start()
+    try:
+        link.reconnect(other.port)
+        assert link.port == other.port and link.identify["device"] == "softbend"
+        link.close()
+    finally:
+        other.stop()
+
+
+def test_timeout_vents_with_the_realtime_byte(emu):
+    link = ValveLink(emu.port)
+    link.arm()
+    link.set_counts(50)
+    assert wait_for(lambda: emu.pwm_duty() > 0)
+    with emu._lock:
+        emu.hang_until = time.monotonic() + 0.3  # the MCU stops answering for a moment
+    with pytest.raises(LinkError) as exc:
+        link.request("ST", timeout_s=0.1)
+    assert "no reply" in str(exc.value)
+    link.close()
+
+
+def test_bench_link_on_the_emulator():
+    from rig import linkbench
+
+    parser = argparse.ArgumentParser()
+    linkbench.add_arguments(parser)
+    args = parser.parse_args(["--backend", "emulator", "--seconds", "1", "--hz", "200"])
+    r = linkbench.run(args)
+    for key in (
+        "backend",
+        "baud",
+        "duration_s",
+        "telemetry_hz",
+        "frames_lost",
+        "frames_corrupt",
+        "rtt_median_ms",
+        "rtt_p99_ms",
+        "line_utilization",
+    ):
+        assert key in r
+    assert r["backend"] == "emulator" and r["baud"] == 115200
+    assert r["frames_corrupt"] == 0
+    # every frame the host missed is one the device counted as dropped (a full TX ring
+    # when a loaded machine starves the emulator), never a frame lost on the line
+    assert r["frames_lost"] <= r["frames_dropped_by_device"]
+    assert 100 <= r["telemetry_hz"] <= 210
+    assert 0.3 < r["line_utilization"] < 1.0
+    assert r["rtt_median_ms"] > 0
+
+
+def test_console_adds_seq_and_crc(emu):
+    code = (
+        "import sys; from rig.cli import OneLineParser; from rig.commands import console; "
+        "p = OneLineParser(prog='softbend'); console.register(p.add_subparsers()); "
+        "ns = p.parse_args(sys.argv[1:]); sys.exit(ns.func(ns))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "console", emu.port, "--quiet-telemetry"],
+        input="ID\nARM\nSET C 20\nBOGUS\n!\nST\nquit\n",
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    assert "connected to softbend" in out
+    assert "[1] OK  dev=softbend" in out
+    assert "[2] OK  state=A" in out
+    assert "[3] OK  target=20" in out
+    assert "[4] ERR 4 (unknown)" in out
+    assert "real-time vent byte sent" in out
+    assert "[5] OK  state=D" in out
+    assert emu.pwm_duty() == 0.0

@@ -49,6 +49,17 @@ def _fmt(v, spec=".2f", empty="  -  "):
     return empty if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
 
+def classify_exception(exc: BaseException) -> str:
+    """The manifest's reason for an exception that ended a run."""
+    from rig.devices import DeviceError
+
+    if type(exc).__module__ == "rig.link":
+        return f"valve link lost: {exc}"
+    if isinstance(exc, DeviceError):
+        return f"device error: {exc}"
+    return f"exception: {type(exc).__name__}: {exc}"
+
+
 class Runner:
     def __init__(
         self,
@@ -82,6 +93,7 @@ class Runner:
         self._bar = None
         self._last_status = 0.0
         self._armed = False
+        self.commanding = True
         self.rows: list[dict] = []
         self.vented = False
         self.cal_points: list[tuple] = []
@@ -147,6 +159,8 @@ class Runner:
         if not safety:
             return
         self.check_safety(st, cal, mon, force)
+        if not self.commanding:
+            return  # vented on purpose: watch, do not command
         # the outer loop: integrate the calibrator's error into the valve command
         corr_on = (
             plan.outer_loop
@@ -291,6 +305,8 @@ class Runner:
                 return False
             # on target and flat: the mean and the spread within the tolerance
             flat = max(vals) - min(vals) <= s.tolerance_kPa
+            if plan.kind == "valve-calibration":
+                return flat  # the open-loop valve settles wherever it settles: that is the data
             return flat and abs(statistics.fmean(vals) - sp) <= s.tolerance_kPa
 
         settled = self.wait(s.max_wait_s, until=pressure_ok)
@@ -403,7 +419,7 @@ class Runner:
         except KeyboardInterrupt:
             status, reason, interrupted = "aborted", "interrupted by the operator (Ctrl-C)", True
         except Exception as exc:
-            status, reason = "aborted", f"exception: {type(exc).__name__}: {exc}"
+            status, reason = "aborted", classify_exception(exc)
         finally:
             if self._bar:
                 self._bar.close()
@@ -417,6 +433,7 @@ class Runner:
         """Vent, log the venting for a moment, disarm, write the manifest."""
         w = self.writer
         self.setpoint_kPa = 0.0
+        self.commanding = False
         self.step = None
         if status == "aborted":
             self.event("ERROR", f"ending the run: {reason}")
@@ -424,7 +441,11 @@ class Runner:
             self.rig.valve.vent()
             self.vented = True
         except Exception as exc:
-            self.event("ERROR", f"vent failed: {type(exc).__name__}: {exc}")
+            self.event(
+                "ERROR",
+                f"host vent failed ({type(exc).__name__}: {exc}); the firmware vents on its "
+                "own when the host falls silent (watchdog) or loses power",
+            )
             self.vented = False
         # keep logging while the chamber empties (at most 1 s), never re-commanding
         t_end = time.monotonic() + 1.0
@@ -439,6 +460,8 @@ class Runner:
             pass
         try:
             self.rig.valve.disarm()
+            time.sleep(0.1)  # let the telemetry show the disarmed state in the last sample
+            self.tick(0.0, safety=False)
         except Exception:
             pass
         st = None
@@ -518,6 +541,12 @@ class Runner:
         table = {k: fit[k] for k in ("cz", "cs", "mz", "ms") if k in fit}
         stored = None
         if self.plan.write_calibration and len(table) == 4:
+            # the firmware takes a calibration only while disarmed: vent, wait, disarm
+            self.setpoint_kPa = 0.0
+            self.commanding = False
+            self.rig.valve.vent()
+            self.wait(0.5, until=lambda: (self._calibrator_kPa() or 0.0) < 0.5)
+            self.rig.valve.disarm()
             self.rig.valve.write_calibration(table)
             try:
                 stored = self.rig.valve.read_calibration()

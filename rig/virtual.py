@@ -143,10 +143,12 @@ class Prediction:
 
 
 def predict(
-    design=None, max_kPa: float = 30.0, step_kPa: float = 2.5, use_cache: bool = True, progress=None
+    design=None, max_kPa: float = 30.0, step_kPa: float = 5.0, use_cache: bool = True, progress=None
 ) -> Prediction:
     """Solve the simulator path once per design (cached on disk), or the paper's line."""
     pressures = np.round(np.arange(0.0, max_kPa + 1e-9, step_kPa), 6)
+    if os.environ.get("SOFTBEND_VIRTUAL_PREDICTION") == "paper":  # fast, for tests
+        return _paper_line(pressures)
     try:
         import simulator
 
@@ -159,7 +161,9 @@ def predict(
     ddict = design.to_dict()
     key = hashlib.sha256(
         json.dumps(
-            {"design": ddict, "p": pressures.tolist(), "v": 1}, sort_keys=True, default=str
+            {"design": ddict, "p": pressures.tolist(), "v": 1, "code": _simulator_code()},
+            sort_keys=True,
+            default=str,
         ).encode()
     ).hexdigest()[:16]
     path = cache_dir() / f"prediction-{key}.npz"
@@ -227,6 +231,17 @@ def predict(
             **arrays,
         )
     return pred
+
+
+def _simulator_code() -> str:
+    """A hash of the simulator's sources: editing the simulator invalidates the cache."""
+    import simulator
+
+    h = hashlib.sha256()
+    root = Path(simulator.__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _paper_line(pressures) -> Prediction:
@@ -342,6 +357,7 @@ class VirtualRig:
         self.render, self.renderer_name = make_renderer()
         self.angle_fn = make_angle_fn()
         self.faults_injected: list[str] = []
+        self.unplugged = False
         self._frame_seed = seed
         self.hardware = None
 
@@ -437,11 +453,14 @@ class VirtualRig:
             now = time.monotonic()
             h = now - last
             last = now
-            if self.backend is not None:
+            if self.unplugged:
+                self.itv.set_command_kPa(0.0)  # the controller lost power: 0 V command
+            elif self.backend is not None:
                 try:
                     self.itv.set_command_kPa(self._duty_kPa(self.backend.pwm_duty()))
                 except Exception:
-                    pass
+                    # the controller is gone (unplugged): its command output drops to 0 V
+                    self.itv.set_command_kPa(0.0)
             self.itv.step(h)
             target = self.pred.angle_at(self.chamber_kPa()) if not self.blocked else 0.0
             a = 1.0 - math.exp(-h / self.angle_tau_s)
@@ -476,6 +495,7 @@ class VirtualRig:
                 self._unplug_backend()
             else:
                 self.valve.unplugged = True
+                self.unplugged = True
         elif fault == "stuck-valve":
             self.itv.stuck = True
         elif fault == "force-overrange":
@@ -489,6 +509,7 @@ class VirtualRig:
             raise ValueError(f"unknown fault {fault!r}")
 
     def _unplug_backend(self) -> None:
+        self.unplugged = True
         try:
             self.backend.stop()
         except Exception:

@@ -229,6 +229,11 @@ def test_simulate_documents_are_read_wherever_the_points_are(tmp_path):
     assert math.isnan(pred.angle_at([15.0])[0])  # beyond the converged range: no comparison
     col = prediction_from_doc({"pressures_kPa": [0, 10], "angles_deg": [0, 12]}, "y")
     assert col.angle_at([5])[0] == pytest.approx(6)
+    # points the solver did not reach (angle None) are left out; a signed angle counts as |angle|
+    pts = [{"pressure_kPa": 0, "angle_deg": 0.0}, {"pressure_kPa": 5, "angle_deg": -6.0}]
+    pts.append({"pressure_kPa": 10, "angle_deg": None})
+    signed = prediction_from_doc({"points": pts, "converged": False}, "z")
+    assert signed.pressures_kPa == [0, 5] and signed.angles_deg == [0, 6]
     f = tmp_path / "s.json"
     f.write_text(json.dumps([doc]))
     assert load_sim_file(f).source == "file s.json"

@@ -62,19 +62,29 @@ def _design_from_dict(design: dict):
     return Design(**design)
 
 
+def _num(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def _points_of(doc) -> tuple[list[float], list[float]] | None:
     """Find the (pressures, angles) of a simulate document, wherever they sit in it."""
     if isinstance(doc, dict):
         if isinstance(doc.get("points"), list):
-            pts = [p for p in doc["points"] if isinstance(p, dict) and "angle_deg" in p]
+            pts = [
+                p
+                for p in doc["points"]
+                if isinstance(p, dict) and _num(p.get("angle_deg")) and _num(p.get("pressure_kPa"))
+            ]  # a point the solver did not reach has angle_deg None
             if pts:
                 return (
                     [float(p["pressure_kPa"]) for p in pts],
-                    [float(p["angle_deg"]) for p in pts],
+                    [abs(float(p["angle_deg"])) for p in pts],  # the rig measures |angle|
                 )
         for pk, ak in (("pressures_kPa", "angles_deg"), ("pressure_kPa", "angle_deg")):
             if isinstance(doc.get(pk), list) and isinstance(doc.get(ak), list):
-                return [float(x) for x in doc[pk]], [float(x) for x in doc[ak]]
+                pairs = [(p, a) for p, a in zip(doc[pk], doc[ak]) if _num(p) and _num(a)]
+                if pairs:
+                    return [float(p) for p, _ in pairs], [abs(float(a)) for _, a in pairs]
         for key in ("result", "path", "results", "simulation"):
             if key in doc:
                 found = _points_of(doc[key])
@@ -201,8 +211,9 @@ class SimRunner:
         if not isinstance(result, dict) or _points_of(result) is None:
             result = {
                 "points": [
-                    {"pressure_kPa": float(p.pressure_kPa), "angle_deg": float(p.angle_deg)}
+                    {"pressure_kPa": float(p.pressure_kPa), "angle_deg": p.angle_deg}
                     for p in res.points
+                    if p.angle_deg is not None
                 ],
                 "converged": bool(getattr(res, "converged", True)),
                 "last_converged_kPa": getattr(res, "last_converged_kPa", None),

@@ -51,6 +51,8 @@ def test_boots_vented_and_disarmed(backend, link):
     assert st["faults"] == 0
     assert st["command_counts"] == 0
     assert backend.pwm_duty() == 0.0
+    assert st["reset_cause"] == "POR"
+    assert st["calibration_source"] == "default"  # erased EEPROM fails its CRC: defaults
 
 
 def test_identify(link, backend):

@@ -12,7 +12,7 @@ import time
 import tty
 
 import pytest
-from _firmware_helpers import wait_for
+from _firmware_helpers import make, needs_toolchain, wait_for
 
 from rig import emulator as emulator_mod
 from rig.emulator import Emulator
@@ -230,3 +230,27 @@ def test_console_adds_seq_and_crc(emu):
     assert "real-time vent byte sent" in out
     assert "[5] OK  state=D" in out
     assert emu.pwm_duty() == 0.0
+
+
+@pytest.mark.simavr
+@needs_toolchain
+def test_simavr_harness_killed_ends_the_session_within_a_second():
+    from rig.firmware_backend import start_backend
+
+    make("all")
+    make("sim")
+    backend = start_backend("simavr")
+    link = ValveLink(backend.port)
+    link.arm()
+    link.set_counts(20)
+    t = time.monotonic()
+    backend.proc.kill()  # the "USB cable" of the simulated Nano
+    backend.proc.wait(5)
+    with pytest.raises(LinkError):
+        while time.monotonic() - t < 2:
+            link.status()
+            time.sleep(0.05)
+    assert time.monotonic() - t < 1.0
+    assert not link.alive
+    link.close()
+    backend.stop()

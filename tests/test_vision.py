@@ -301,3 +301,24 @@ def test_centerline_bending_in_y_z_plane_is_turned_into_view():
     assert truth.signed_angle_deg == pytest.approx(35.0, abs=0.05)  # toward -x: CCW
     r = measure_angle(img)
     assert r.ok and r.signed_angle_deg == pytest.approx(truth.signed_angle_deg, abs=0.1)
+
+
+def test_silhouette_fallback_is_opt_in_and_labelled():
+    img, truth = render_frame(30.0, seed=1, motion_blur_px=12, motion_angle_deg=0)
+    assert not measure_angle(img).ok
+    r = measure_angle(img, AngleConfig(fallback="silhouette"))
+    assert r.ok and r.method == "silhouette"
+    assert "fallback" in r.warnings[0]
+    assert r.signed_angle_deg == pytest.approx(truth.signed_angle_deg, abs=0.5)
+    # far too blurred for the silhouette too: still no number
+    img, _ = render_frame(30.0, seed=1, motion_blur_px=25, motion_angle_deg=90)
+    r = measure_angle(img, AngleConfig(fallback="silhouette"))
+    assert not r.ok and "aruco" in r.error and "silhouette" in r.error
+
+
+def test_calibrated_corners_reported_in_image_pixels(calibrated):
+    cam, cal, _ = calibrated
+    img, truth = render_frame(20.0, camera=cam, seed=6, noise=2)
+    r = measure_angle(img, AngleConfig(camera=cal))
+    assert r.ok
+    assert np.abs(np.array(r.tip.corners_px) - truth.tip.corners_px).max() < 0.5

@@ -81,10 +81,14 @@ class AngleConfig:
     background: np.ndarray | None = None
     silhouette_threshold: float | None = None  # grey level; None: Otsu
     min_end_px: float = 20.0
+    max_silhouette_edge_px: float = 6.0
+    fallback: str | None = None  # "silhouette": try it when aruco gives no result
 
     def __post_init__(self):
         if self.method not in ("aruco", "silhouette"):
             raise ValueError(f"unknown method {self.method!r} (aruco or silhouette)")
+        if self.fallback not in (None, "silhouette"):
+            raise ValueError(f"unknown fallback {self.fallback!r} (silhouette or None)")
         if isinstance(self.camera, dict):
             self.camera = CameraCalibration.from_dict(self.camera)
 
@@ -507,6 +511,8 @@ def _assemble(infos: dict, config: AngleConfig) -> AngleResult:
     def pose_of(role):
         info = infos[role]
         c = info["corners"]
+        if config.camera is not None:  # report corners in the (distorted) image
+            c = distort_points(c, config.camera)
         p = poses.get(role)
         return MarkerPose(
             id=names[role],
@@ -560,7 +566,33 @@ def measure_angle(
         from vision.silhouette import measure_silhouette
 
         return measure_silhouette(gray, config)
-    return _aruco(gray, config, rois)
+    res = _aruco(gray, config, rois)
+    return _fallback(gray, res, config)
+
+
+def _fallback(gray, res: AngleResult, config: AngleConfig) -> AngleResult:
+    """With config.fallback == "silhouette", a failed aruco frame is tried by silhouette."""
+    if res.ok or config.fallback != "silhouette":
+        return res
+    from vision.silhouette import measure_silhouette
+
+    s = measure_silhouette(gray, config)
+    if s.ok:
+        s.warnings.insert(0, f"aruco gave no result ({res.error}); silhouette fallback")
+    else:
+        s.error = f"aruco: {res.error}; silhouette: {s.error}"
+    return s
+
+
+def distort_points(pts: np.ndarray, camera: CameraCalibration) -> np.ndarray:
+    """Undistorted pixel coordinates -> distorted (as in the image)."""
+    k = np.asarray(camera.camera_matrix, float)
+    pts = np.asarray(pts, float)
+    xn = (pts[:, 0] - k[0, 2]) / k[0, 0]
+    yn = (pts[:, 1] - k[1, 2]) / k[1, 1]
+    obj = np.column_stack([xn, yn, np.ones(len(pts))])
+    out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), k, camera.dist_coeffs)
+    return out.reshape(-1, 2)
 
 
 class AngleTracker:
@@ -632,6 +664,9 @@ class AngleTracker:
                 return _fail(cfg.method, str(exc))
             res = _aruco(gray, cfg)
             self.full_frames += 1
+            if not res.ok and cfg.fallback:
+                self.last, self.prev = {}, {}
+                return _fallback(gray, res, cfg)
         if res.ok:
             new = {"base": np.array(res.base.corners_px), "tip": np.array(res.tip.corners_px)}
             self.prev = self.last if len(self.last) == 2 else {}

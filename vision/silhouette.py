@@ -104,6 +104,61 @@ def _circle_fit(p: np.ndarray):
     return cx, cy, math.sqrt(r2)
 
 
+def _refine_end(gray, c, d, length):
+    """Sub-pixel end line: 50 % crossings of profiles across the tube/cover edge.
+
+    Returns (point, direction, rms, median 25-75 % edge width) or None."""
+    n = np.array([-d[1], d[0]])
+    reach = float(np.clip(0.12 * length, 5.0, 14.0))
+    step = 0.25
+    offs = np.arange(-reach, reach + 1e-9, step)
+    ts = np.linspace(-0.38, 0.38, max(24, int(0.76 * length))) * length
+    base = c[None, :] + ts[:, None] * d[None, :]
+    pts = base[:, None, :] + offs[None, :, None] * n[None, None, :]
+    prof = cv2.remap(
+        gray,
+        pts[..., 0].astype(np.float32),
+        pts[..., 1].astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
+    k = max(3, len(offs) // 6)
+    a, b = prof[:, :k].mean(1), prof[:, -k:].mean(1)
+    flip = np.median(a) > np.median(b)
+    if flip:
+        prof = prof[:, ::-1]
+        a, b = b, a
+        offs_o = -offs[::-1]
+    else:
+        offs_o = offs
+    contrast = b - a
+    good = contrast > 25
+    if good.sum() < 8:
+        return None
+    rows = np.arange(len(prof))
+    m = len(offs)
+
+    def crossing(f):
+        level = a + f * contrast
+        idx = np.clip(np.argmax(prof >= level[:, None], axis=1), 1, m - 1)
+        v0, v1 = prof[rows, idx - 1], prof[rows, idx]
+        fr = np.clip((level - v0) / np.maximum(v1 - v0, 1e-6), 0, 1)
+        return offs_o[idx - 1] + fr * step
+
+    e50 = crossing(0.5)
+    width = crossing(0.75) - crossing(0.25)
+    good &= np.abs(e50) < reach - 1.0
+    if good.sum() < 8:
+        return None
+    q = base[good] + e50[good][:, None] * n[None, :]
+    c2, d2, rms, inl = _fit_line(q)
+    if inl < 0.7 or rms > 1.0:
+        return None
+    if d2 @ d < 0:
+        d2 = -d2
+    return c2, d2, rms, float(np.median(np.abs(width[good])))
+
+
 def measure_silhouette(gray: np.ndarray, config: AngleConfig) -> AngleResult:
     method = "silhouette"
     found = _tube_region(gray, config)
@@ -164,14 +219,24 @@ def measure_silhouette(gray: np.ndarray, config: AngleConfig) -> AngleResult:
     if min(len(s) for s in sides) < 0.6 * min(end_len):
         return _fail(method, "tube outline does not look like a bent tube")
     lines = []
-    for e in ends:
+    edge_widths = []
+    for e, ln in zip(ends, end_len):
         m = len(e)
         trim = max(2, int(0.18 * m))
         pts = cont[e[trim : m - trim]]
         c, d, rms, inl = _fit_line(pts)
         if rms > 1.0 or inl < 0.7:
             return _fail(method, f"tube end not straight (rms {rms:.2f} px)")
+        ref = _refine_end(gray, c, d, ln)
+        if ref is not None:  # the contour fit measured better here; the profiles give blur
+            edge_widths.append(ref[3])
         lines.append((c, d, rms))
+    if edge_widths and max(edge_widths) > config.max_silhouette_edge_px:
+        return _fail(
+            method,
+            f"silhouette too blurred: end edge width {max(edge_widths):.1f} px"
+            f" > {config.max_silhouette_edge_px:g} px",
+        )
     # interior reference: midpoint of the two sides' middles
     mids = [cont[s[len(s) // 2]] for s in sides]
     interior = (mids[0] + mids[1]) / 2

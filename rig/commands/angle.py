@@ -31,6 +31,11 @@ def register(subparsers) -> None:
     p.add_argument("--dictionary", default="DICT_4X4_50", help="ArUco dictionary")
     p.add_argument("--base-id", type=int, default=0, help="marker id on the base cover")
     p.add_argument("--tip-id", type=int, default=1, help="marker id on the top cover")
+    p.add_argument(
+        "--fallback",
+        choices=["silhouette"],
+        help="when the markers give no result (e.g. a blurred tip marker), try the silhouette",
+    )
     p.add_argument("--background", metavar="FRAME", help="silhouette: an empty background frame")
     p.add_argument("--overlay", metavar="DIR", help="write each frame with the result drawn")
     p.add_argument("--csv", metavar="FILE", help="write one row per frame")
@@ -83,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         marker_mm=args.marker_mm,
         camera=camera,
         background=background,
+        fallback=args.fallback,
     )
     if args.zero:
         try:

@@ -201,6 +201,33 @@ def plot_blocking(rows, path: Path) -> Path:
 
 # --------------------------------------------------------------------------- the run
 
+MY_FILES = {"sweep.py", "bench.py", "reproduce.py"}
+
+
+def core_fingerprint() -> str:
+    """A hash of the simulator's own source (not the sweep/bench/reproduce scripts)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for path in sorted(HERE.glob("*.py")):
+        if path.name not in MY_FILES:
+            h.update(path.name.encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def coarse_to_fine(params: list[dict]) -> list[dict]:
+    """Order designs so that a sweep cut short still covers the grid: the paper's optimum
+    region (n 7-8, E 5-8 MPa) first, then every other n and E, then the rest."""
+
+    def key(p):
+        n, E = int(p["n"]), float(p["E_MPa"])
+        if n in (7, 8) and 5.0 <= E <= 8.0:
+            return (0, n, E)
+        odd = (n % 2) + (int(round(E)) % 2)
+        return (1 + odd, n, E)
+
+    return sorted(params, key=key)
+
 
 def design_defaults() -> dict:
     try:
@@ -239,12 +266,15 @@ def reproduce(
     E_values=None,
     progress: bool = True,
     fresh: bool = False,
+    time_budget_s: float | None = None,
 ) -> dict:
     """Run everything, write `out_md` and its figures into `fig_dir`; return the numbers.
 
     solve(params, pressures) is simulator.sweep's solve signature (default: solve_path);
     blocking(params, pressures) -> [(kPa, N)] (default: simulator.blocking_force, if any;
-    pass False to skip it).
+    pass False to skip it). time_budget_s bounds the sweep; designs it leaves out are
+    marked "not computed" and a rerun resumes them. The sweep restarts by itself when the
+    simulator's source (its fingerprint) changed since the CSV was written.
     """
     solve = solve or real_solve
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -255,16 +285,26 @@ def reproduce(
     t0 = time.perf_counter()
     ns = list(n_values or FIG6_N)
     Es = list(E_values or FIG6_E_MPA)
+    sweep_dir = fig_dir / "fig6"
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    stamp = sweep_dir / "core_fingerprint.txt"
+    finger = core_fingerprint() if solve is real_solve else "stand-in"
+    if not fresh and stamp.exists() and stamp.read_text().strip() != finger:
+        fresh = True  # the simulator changed: old rows are not this model's
+        results["fig6_restarted"] = "the simulator's source changed since the CSV was written"
+    stamp.write_text(finger + "\n")
     summary = run_sweep(
-        grid_params(ns, Es),
+        coarse_to_fine(grid_params(ns, Es)),
         FIG6_PRESSURES_KPA,
-        fig_dir / "fig6",
+        sweep_dir,
         workers=workers,
         dask=dask,
         solve=solve,
         progress=progress,
         fresh=fresh,
+        time_budget_s=time_budget_s,
     )
+    results["fig6_missing"] = summary.designs_missing
     results["fig6"] = summary.optimum
     results["fig6_grid"] = {"n": ns, "E_MPa": Es, "designs": len(ns) * len(Es)}
     results["timings_s"]["fig6_sweep"] = summary.wall_s
@@ -414,6 +454,23 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
         elif p and not m:
             disagreements.append(f"no design reached {e['pressure_kPa']:g} kPa")
     w("")
+    missing = f6.get("designs_missing") or []
+    if missing:
+        cells = ", ".join("({}, {:g})".format(m["n"], m["E_MPa"]) for m in missing[:20])
+        w(
+            f"**{len(missing)} of {g['designs']} designs were not computed** within this run's "
+            f"time budget (n, E MPa: {cells}{' ...' if len(missing) > 20 else ''}); they are "
+            "marked ? in the heatmaps, and the optima above are over the computed designs "
+            "only. Rerunning the script resumes the sweep."
+        )
+        w("")
+        disagreements.append(
+            f"{len(missing)} of the {g['designs']} Figure 6 designs are missing (not computed in "
+            "time), so the optima may be elsewhere"
+        )
+    if r.get("fig6_restarted"):
+        w(f"(The sweep was recomputed: {r['fig6_restarted']}.)")
+        w("")
     for e in f6["pressures"]:
         w(f"![P = {e['pressure_kPa']:g} kPa]({rel}/fig6/heatmap_{e['pressure_kPa']:g}kPa.png)")
     w("")
@@ -614,6 +671,13 @@ def main(argv=None) -> int:
     ap.add_argument("--dask", default=None, help="a dask.distributed scheduler address")
     ap.add_argument("--fresh", action="store_true", help="recompute the sweep, do not resume")
     ap.add_argument("--no-blocking", action="store_true", help="skip the blocking force")
+    ap.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop the sweep after S seconds (the rest is marked not computed; rerun resumes)",
+    )
     args = ap.parse_args(argv)
     r = reproduce(
         Path(args.out),
@@ -622,6 +686,7 @@ def main(argv=None) -> int:
         dask=args.dask,
         fresh=args.fresh,
         blocking=False if args.no_blocking else None,
+        time_budget_s=args.time_budget,
     )
     print(f"wrote {args.out} ({r['timings_s']['total']:.0f} s)", file=sys.stderr)
     return 0

@@ -296,6 +296,7 @@ class SweepSummary:
     designs_skipped: int
     wall_s: float
     optimum: dict = field(default_factory=dict)
+    designs_missing: int = 0
 
     def to_dict(self) -> dict:
         return {
@@ -306,6 +307,7 @@ class SweepSummary:
             "designs_total": self.designs_total,
             "designs_run": self.designs_run,
             "designs_skipped": self.designs_skipped,
+            "designs_missing": self.designs_missing,
             "wall_s": round(self.wall_s, 3),
             "optimum": self.optimum,
         }
@@ -338,6 +340,7 @@ def run_sweep(
     fresh: bool = False,
     plots: bool = True,
     on_result: Callable[[dict, list[dict]], None] | None = None,
+    time_budget_s: float | None = None,
 ) -> SweepSummary:
     """Run every design in `params_list` over `pressures_kPa`; see the module docstring.
 
@@ -345,6 +348,8 @@ def run_sweep(
     dask: a scheduler address or a distributed.Client; then `workers` is ignored.
     fresh: discard an existing sweep.csv instead of resuming from it.
     on_result(params, rows) is called in this process after each design is written.
+    time_budget_s: stop after this long (running designs are ended, pending ones dropped);
+    the CSV keeps what finished, the summary counts the designs left out, a rerun resumes.
     """
     t0 = time.perf_counter()
     pressures = sorted({float(p) for p in pressures_kPa})
@@ -392,18 +397,22 @@ def run_sweep(
             on_result(params, rows)
 
     try:
+        deadline = None if time_budget_s is None else time.monotonic() + float(time_budget_s)
         if todo:
             if dask is not None:
-                _run_dask(todo, pressures, solve, geo, dask, record)
+                _run_dask(todo, pressures, solve, geo, dask, record, deadline)
             else:
                 nw = workers if workers is not None else (os.cpu_count() or 1)
                 if nw < 1:
                     raise SweepError(f"workers must be at least 1, got {nw}")
                 if nw == 1 or len(todo) == 1:
                     for params in todo:
+                        if deadline is not None and time.monotonic() >= deadline:
+                            break
                         record(params, _task(params, pressures, solve, geo))
                 else:
-                    _run_local(todo, pressures, solve, geo, min(nw, len(todo)), record)
+                    nw = min(nw, len(todo))
+                    _run_local(todo, pressures, solve, geo, nw, record, deadline)
     finally:
         bar.close()
         appender.close()
@@ -413,7 +422,22 @@ def run_sweep(
     rows = [r for r in rows if _key(r["n"], r["E_MPa"]) in wanted]
     if rows and all((r["reason"] or "").startswith("error:") for r in rows):
         raise SweepError(f"every design failed; first: {rows[0]['reason']}")
-    optimum = optimum_report(rows, pressures)
+    grid = {
+        "n": sorted({int(p["n"]) for p in params_list}),
+        "E_MPa": sorted({_key(0, p["E_MPa"])[1] for p in params_list}),
+    }
+    grid["l_over_w"] = [round(l_over_w(n, {**geo, **base}), 6) for n in grid["n"]]
+    grid["E_over_mu"] = [
+        round(E / float(base.get("mu_MPa", geo["mu_MPa"])), 6) for E in grid["E_MPa"]
+    ]
+    optimum = optimum_report(rows, pressures, grid=grid)
+    have = {_row_key(r) for r in rows}
+    missing = [
+        {"n": int(p["n"]), "E_MPa": float(p["E_MPa"])}
+        for p in params_list
+        if not all((*_key(p["n"], p["E_MPa"]), _pkey(q)) in have for q in pressures)
+    ]
+    optimum["designs_missing"] = missing
     optimum_path = out / "optimum.json"
     optimum_path.write_text(json.dumps(optimum, indent=2) + "\n")
     heatmaps = []
@@ -432,6 +456,7 @@ def run_sweep(
         designs_skipped=skipped,
         wall_s=time.perf_counter() - t0,
         optimum=optimum,
+        designs_missing=len(missing),
     )
 
 
@@ -459,7 +484,7 @@ def _progress_bar(total, initial, enabled):
     )
 
 
-def _run_local(todo, pressures, solve, geo, nw, record):
+def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
     import concurrent.futures as cf
     import multiprocessing as mp
 
@@ -468,20 +493,28 @@ def _run_local(todo, pressures, solve, geo, nw, record):
     futures = {}
     try:
         futures = {ex.submit(_task, p, pressures, solve, geo): p for p in todo}
-        for fut in cf.as_completed(futures):
+        timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
+        for fut in cf.as_completed(futures, timeout=timeout):
             record(futures[fut], fut.result())
+    except cf.TimeoutError:  # the time budget: end the workers, keep what finished
+        _stop_pool(ex, futures)
+        return
     except BaseException:
-        for f in futures:
-            f.cancel()
-        # Running tasks would finish a whole path first: end the workers now (Ctrl-C).
-        for proc in list(getattr(ex, "_processes", {}).values()):
-            proc.terminate()
-        ex.shutdown(wait=False, cancel_futures=True)
+        _stop_pool(ex, futures)
         raise
     ex.shutdown(wait=True)
 
 
-def _run_dask(todo, pressures, solve, geo, dask, record):
+def _stop_pool(ex, futures) -> None:
+    for f in futures:
+        f.cancel()
+    # Running tasks would finish a whole path first: end the workers now (Ctrl-C, budget).
+    for proc in list((getattr(ex, "_processes", None) or {}).values()):
+        proc.terminate()
+    ex.shutdown(wait=False, cancel_futures=True)
+
+
+def _run_dask(todo, pressures, solve, geo, dask, record, deadline=None):
     try:
         from distributed import Client, as_completed
     except ImportError as exc:
@@ -505,6 +538,10 @@ def _run_dask(todo, pressures, solve, geo, dask, record):
         by_key = {f.key: p for f, p in zip(futures, todo)}
         for fut in as_completed(futures):
             record(by_key[fut.key], fut.result())
+            if deadline is not None and time.monotonic() >= deadline:
+                for f in futures:
+                    f.cancel()
+                break
     except BaseException:
         for f in futures:
             f.cancel()
@@ -529,16 +566,18 @@ def _bool(x) -> bool:
     return x is True or str(x).strip().lower() in ("true", "1")
 
 
-def optimum_report(rows: list[dict], pressures: Sequence[float]) -> dict:
+def optimum_report(rows: list[dict], pressures: Sequence[float], grid: dict | None = None) -> dict:
     """The optimum per pressure over the designs that reached it, beside the paper's.
 
     A design that did not reach a pressure has no angle there; if it sits next to the
     optimum in the grid (or the optimum is on the grid's edge), the optimum may be an
     artefact of the failures and is flagged so.
     """
-    report = {"schema_version": 1, "pressures": []}
-    ns = sorted({int(r["n"]) for r in rows})
-    Es = sorted({_key(0, r["E_MPa"])[1] for r in rows})
+    report: dict[str, Any] = {"schema_version": 1, "pressures": []}
+    if grid:
+        report["grid"] = grid
+    ns = sorted({int(r["n"]) for r in rows} | set((grid or {}).get("n", [])))
+    Es = sorted({_key(0, r["E_MPa"])[1] for r in rows} | set((grid or {}).get("E_MPa", [])))
     for p in sorted(pressures):
         sel = [r for r in rows if _pkey(r["pressure_kPa"]) == _pkey(p)]
         ok = [r for r in sel if _bool(r["converged"]) and _float(r["angle_deg"]) is not None]
@@ -592,18 +631,22 @@ def optimum_report(rows: list[dict], pressures: Sequence[float]) -> dict:
     return report
 
 
-def grid_arrays(rows: list[dict], pressure_kPa: float):
-    """(n values, E values, l/w per n, E/mu per E, angle[E, n] with NaN where not reached)."""
+def grid_arrays(rows: list[dict], pressure_kPa: float, grid: dict | None = None):
+    """(n values, E values, l/w per n, E/mu per E, angle[E, n] with NaN where not reached,
+    reached[E, n], present[E, n]); `grid` (optimum.json's) adds designs not in the rows."""
     import numpy as np
 
     sel = [r for r in rows if _pkey(r["pressure_kPa"]) == _pkey(pressure_kPa)]
-    ns = sorted({int(r["n"]) for r in sel})
-    Es = sorted({_key(0, r["E_MPa"])[1] for r in sel})
+    grid = grid or {}
+    ns = sorted({int(r["n"]) for r in sel} | set(grid.get("n", [])))
+    Es = sorted({_key(0, r["E_MPa"])[1] for r in sel} | set(grid.get("E_MPa", [])))
     angle = np.full((len(Es), len(ns)), np.nan)
     reached = np.zeros((len(Es), len(ns)), dtype=bool)
     present = np.zeros((len(Es), len(ns)), dtype=bool)
-    lw = {int(r["n"]): float(r["l_over_w"]) for r in sel}
-    em = {_key(0, r["E_MPa"])[1]: float(r["E_over_mu"]) for r in sel}
+    lw = dict(zip(grid.get("n", []), grid.get("l_over_w", [])))
+    em = dict(zip(grid.get("E_MPa", []), grid.get("E_over_mu", [])))
+    lw.update({int(r["n"]): float(r["l_over_w"]) for r in sel})
+    em.update({_key(0, r["E_MPa"])[1]: float(r["E_over_mu"]) for r in sel})
     for r in sel:
         i, j = Es.index(_key(0, r["E_MPa"])[1]), ns.index(int(r["n"]))
         present[i, j] = True
@@ -623,7 +666,9 @@ def plot_heatmap(rows, pressure_kPa, path, optimum=None, title=None) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    ns, Es, lw, em, angle, reached, present = grid_arrays(rows, pressure_kPa)
+    ns, Es, lw, em, angle, reached, present = grid_arrays(
+        rows, pressure_kPa, (optimum or {}).get("grid")
+    )
     order = np.argsort(lw)  # l/w falls with n: columns in increasing l/w for the mesh
     ns, lw = [ns[k] for k in order], [lw[k] for k in order]
     angle, reached, present = angle[:, order], reached[:, order], present[:, order]
@@ -676,8 +721,14 @@ def plot_heatmap(rows, pressure_kPa, path, optimum=None, title=None) -> Path:
                 ls="",
                 label="paper optimum",
             )
+        for i in range(len(Es)):
+            for j in range(len(ns)):
+                if not present[i, j]:
+                    ax.text(lw[j], em[i], "?", ha="center", va="center", fontsize=7)
         if np.any(present & ~reached):
             ax.plot([], [], marker="x", color="#b00000", ls="", label="did not reach P")
+        if np.any(~present):
+            ax.plot([], [], marker="$?$", color="black", ls="", label="not computed")
         ax.legend(
             loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize=7, frameon=False
         )

@@ -317,3 +317,25 @@ def test_count_range():
     assert count_range("6:12:3") == [6, 9, 12]
     assert count_range("8") == [8]
     assert count_range("6,8,10") == [6, 8, 10]
+
+
+def _sleepy(params, pressures):
+    time.sleep(0.3 if int(params["n"]) < 9 else 30.0)  # n >= 9 would take far too long
+    return fake_solve(params, pressures)
+
+
+def test_time_budget_keeps_what_finished_and_resume_completes(tmp_path):
+    params = sw.grid_params([7, 8, 9], [6, 7])
+    t0 = time.monotonic()
+    s = sw.run_sweep(
+        params, [5], tmp_path, workers=2, solve=_sleepy, progress=False, time_budget_s=3.0
+    )
+    assert time.monotonic() - t0 < 15  # the 30 s designs were ended, not waited for
+    assert s.designs_missing == 2 and s.designs_total == 6
+    doc = json.loads((tmp_path / "optimum.json").read_text())
+    assert doc["designs_missing"] == [{"n": 9, "E_MPa": 6.0}, {"n": 9, "E_MPa": 7.0}]
+    assert doc["grid"]["n"] == [7, 8, 9] and len(doc["grid"]["l_over_w"]) == 3
+    assert (tmp_path / "heatmap_5kPa.png").exists()
+    counter = CountingSolve()
+    s2 = sw.run_sweep(params, [5], tmp_path, workers=1, solve=counter, progress=False, plots=False)
+    assert sorted(counter.calls) == [(9, 6.0), (9, 7.0)] and s2.designs_missing == 0

@@ -54,6 +54,7 @@ def test_reproduce_writes_document_and_small_figures(tmp_path):
     names = {p.name for p in pngs}
     assert {"fig9_angle_vs_pressure.png", "fig8_hardness.png", "fig10_blocking_force.png"} <= names
     assert {"heatmap_5kPa.png", "heatmap_15kPa.png", "heatmap_30kPa.png"} <= names
+    assert "not computed" not in text
     for p in pngs:
         assert 1000 < p.stat().st_size < 300_000
     for p in pngs:  # every figure is linked from the document
@@ -78,15 +79,18 @@ def test_reproduce_reports_a_disagreement_and_a_failed_path(tmp_path):
         solve=stiff,
         blocking=False,
         workers=1,
-        n_values=[8],
+        n_values=[8, 9],
         E_values=[7],
         progress=False,
+        time_budget_s=0.0,  # no sweep design at all: every one "not computed"
     )
     text = md.read_text()
     assert "from the experiment's 34 deg" in text and "outside the paper's 10 %" in text
     section = text.split("## Where the model and the paper disagree")[1]
     assert "At 25 kPa (n = 8, 70A) the model bends" in section
     assert "15 kPa |" in text  # 90A reached only 15 kPa
+    assert "2 of 2 designs were not computed" in text
+    assert "no design reached it" in text
 
 
 def test_bench_with_stand_in(tmp_path):
@@ -137,3 +141,13 @@ def test_real_solve_path_on_a_tiny_grid(tmp_path):
     assert 0 < a_hard < a_soft  # stiffer cells bend less (paper, Figure 8)
     assert 0 < float(by[("7.02", "1.0")]["angle_deg"]) < a_soft  # more pressure, more bending
     assert float(soft["max_stretch"]) > 1.0
+
+
+def test_coarse_to_fine_puts_the_paper_region_first():
+    order = reproduce.coarse_to_fine(sw.grid_params(sw.FIG6_N, sw.FIG6_E_MPA))
+    assert len(order) == 119 and len({(p["n"], p["E_MPa"]) for p in order}) == 119
+    assert {(p["n"], p["E_MPa"]) for p in order[:8]} == {
+        (n, E) for n in (7, 8) for E in (5.0, 6.0, 7.0, 8.0)
+    }
+    nxt = order[8 : 8 + 34]  # 4 x 9 even-even designs, 2 of them already in the first 8
+    assert all(p["n"] % 2 == 0 and p["E_MPa"] % 2 == 0 for p in nxt)

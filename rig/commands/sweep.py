@@ -88,6 +88,13 @@ def register(subparsers) -> None:
         metavar="ADDRESS",
         help="submit to an existing dask.distributed scheduler (e.g. tcp://host:8786)",
     )
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds; unfinished designs are left for a rerun to resume",
+    )
     p.add_argument("--fresh", action="store_true", help="discard DIR/sweep.csv, do not resume")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
@@ -128,6 +135,7 @@ def run(args) -> int:
             dask=args.dask,
             progress=not args.no_progress,
             fresh=args.fresh,
+            time_budget_s=args.time_budget,
         )
     except SweepError as exc:
         raise RunFailed(str(exc)) from None

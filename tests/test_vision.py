@@ -322,3 +322,35 @@ def test_calibrated_corners_reported_in_image_pixels(calibrated):
     r = measure_angle(img, AngleConfig(camera=cal))
     assert r.ok
     assert np.abs(np.array(r.tip.corners_px) - truth.tip.corners_px).max() < 0.5
+
+
+def test_too_tilted_camera_refused():
+    cam = CameraModel(tilt_x_deg=42.0, distance_mm=900.0, px_per_mm=3.0)
+    img, truth = render_frame(20.0, camera=cam, seed=2, noise=2)
+    r = measure_angle(img)
+    assert truth.tilt_deg > 40
+    assert not r.ok
+    assert "tilted" in r.error or "not found" in r.error
+
+
+def test_random_hard_frames_are_right_or_refused():
+    """Either a number within 0.25 deg of the truth or no number, over mixed conditions."""
+    rng = np.random.default_rng(21)
+    n_ok = 0
+    for i in range(14):
+        kw = {
+            "noise": float(rng.uniform(0, 12)),
+            "blur_px": float(rng.uniform(0, 3.0)),
+            "motion_blur_px": float(rng.choice([0, 0, 5, 9, 14])),
+            "motion_angle_deg": float(rng.uniform(0, 180)),
+            "occlude": [None, None, "tip-corner", "tip-half", "base"][i % 5],
+        }
+        img, truth = render_frame(float(rng.uniform(-90, 90)), seed=i, **kw)
+        r = measure_angle(img)
+        if r.ok:
+            n_ok += 1
+            assert truth.tip.visible and truth.base.visible, kw
+            assert abs(r.signed_angle_deg - truth.signed_angle_deg) < 0.25, kw
+        else:
+            assert r.error
+    assert n_ok >= 3

@@ -466,24 +466,30 @@ class Emulator:
                         )
                     else:
                         data = b""
+                # the line's byte rate: credit accrues with wall time (capped at one ring)
+                credit = min(credit + (now - self._last_tx) / byte_s, TX_RING)
+                self._last_tx = now
                 if self.hang_until is None:
                     if data:
                         self._rx_bytes(data)
                     self._poll()
                     now_ms = self.millis()
+                    per_ms = 0.001 / byte_s
                     while self._last_tick < now_ms:
+                        # catching up after a stall: the UART drains while the ticks run
                         self._last_tick += 1
                         self._tick(self._last_tick)
                         self._poll()
-                # transmit at the line's byte rate
-                credit = min(credit + (now - self._last_tx) / byte_s, TX_RING)
-                self._last_tx = now
-                n = int(credit)
-                if n and self.tx:
-                    chunk = bytes(self.tx[:n])
-                    try:
-                        written = os.write(self.master_fd, chunk)
-                    except (BlockingIOError, OSError):
-                        written = 0
-                    del self.tx[:written]
-                    credit -= written
+                        credit -= self._transmit(min(credit, per_ms))
+                credit -= self._transmit(credit)
+
+    def _transmit(self, credit: float) -> int:
+        n = int(credit)
+        if n <= 0 or not self.tx:
+            return 0
+        try:
+            written = os.write(self.master_fd, bytes(self.tx[:n]))
+        except (BlockingIOError, OSError):
+            return 0
+        del self.tx[:written]
+        return written

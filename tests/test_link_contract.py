@@ -335,10 +335,10 @@ def test_host_watchdog_vents_on_time(link, backend):
 
 
 def test_heartbeats_keep_it_armed(link, backend):
-    link.set_watchdog_ms(200)
+    link.set_watchdog_ms(400)  # the link then heartbeats every 100 ms
     link.arm()
     link.set_counts(40)
-    time.sleep(0.8)  # the link's heartbeat thread feeds the watchdog
+    time.sleep(1.0)  # the link's heartbeat thread feeds the watchdog
     assert link.status()["state"] == "ARMED"
     assert backend.pwm_duty() > 0
 

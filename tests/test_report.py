@@ -311,3 +311,34 @@ def test_sim_auto_runs_the_simulator_once_then_reads_the_cache(tmp_path, monkeyp
     assert calls == ["path", "force"]  # nothing solved again
     assert doc["sim"]["cache_hits"] == 1 and doc["runs"][0]["sim_source"] == "simulator (cached)"
     assert doc["runs"][0]["max_abs_dev_pct"] == runs["ramp"]["max_abs_dev_pct"]
+
+
+def _real_simulator() -> bool:
+    try:
+        import simulator
+
+        return callable(getattr(simulator, "solve_path", None))
+    except ImportError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _real_simulator(), reason="simulator.solve_path has not landed")
+def test_sim_auto_with_the_real_simulator_and_its_cache(tmp_path):
+    run = make_run(tmp_path, "small", cycles=1, setpoints=(0, 5), frames=False, force=False)
+    cache = tmp_path / "cache"
+    write_report([run], out=tmp_path / "a.html", sim="auto", cache_dir=cache)
+    first = json.loads((tmp_path / "a_summary.json").read_text())
+    assert first["sim"]["solves"] == 1, first["runs"][0]["missing"]
+    row = first["runs"][0]
+    assert row["sim_source"] == "simulator" and row["n_compared"] >= 1
+    assert len(list((cache / "sim").glob("path-*.json"))) == 1
+    # a second report asks the same of the simulator: answered from the disk cache
+    again = SimRunner(cache_dir=cache)
+    pred = again.predict(make_design_dict(run), [0.0, 5.0])
+    assert again.hits == 1 and again.misses == 0 and pred.source == "simulator (cached)"
+    assert pred.angle_at([5.0])[0] > 0
+
+
+def make_design_dict(run: Path) -> dict:
+    return json.loads((run / "manifest.json").read_text())["design"]

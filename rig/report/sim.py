@@ -10,6 +10,7 @@ else ~/.cache/softbend; entries live in <cache>/sim/<key>.json.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -33,8 +34,10 @@ def cache_root(cache_dir: str | Path | None = None) -> Path:
     return Path.home() / ".cache" / "softbend"
 
 
+@functools.cache
 def simulator_code_version() -> str:
-    """Package version + a hash of every .py file of the simulator package."""
+    """Package version + a hash of every .py file of the simulator package, taken once per
+    process (the code that runs is the code imported, even if the files change later)."""
     import simulator
 
     h = hashlib.sha256()

@@ -46,7 +46,7 @@ class State:
 def _dof_idx(nodes: np.ndarray, rot: bool = False) -> np.ndarray:
     """Full DOF indices (ne, 3 * k) of a (ne, k) node array: translations (or spins)."""
     off = 3 if rot else 0
-    return (6 * nodes[..., None] + off + np.arange(3)).reshape(len(nodes), -1)
+    return (6 * nodes[..., None] + off + np.arange(3)).reshape(len(nodes), 3 * nodes.shape[1])
 
 
 class Problem:
@@ -270,7 +270,7 @@ class Problem:
         return full[self.free]
 
     # ------------------------------------------------------------------ Newton
-    def newton(self, s: State, load: float, maxit: int = 25, rtol: float = 1e-9):
+    def newton(self, s: State, load: float, maxit: int = 25, rtol: float = 1e-6):
         """Returns (state, converged, iterations, message)."""
         scale = None
         for it in range(1, maxit + 1):
@@ -278,8 +278,11 @@ class Problem:
             if scale is None:
                 scale = 1e-3 + self._ext_norm
             rn = np.linalg.norm(g)
-            if not np.isfinite(rn):
-                return s, False, it, "residual not finite"
+            if it == 1:
+                rn0 = rn
+            if not np.isfinite(rn) or rn > 1e8 * (rn0 + scale):
+                self.n_iterations += it
+                return s, False, it, "Newton diverged"
             if rn <= rtol * scale:
                 self.n_iterations += it - 1
                 return s, True, it - 1, "converged"
@@ -348,8 +351,14 @@ def continuation(
     progress=None,
     limit_check: bool = True,
     unit: str = "",
+    maxit: int = 15,
 ) -> Continuation:
-    """Load control with adaptive steps, landing exactly on each target."""
+    """Load control with adaptive steps, landing exactly on each target.
+
+    Steps grow after quick convergence and shrink on failure; the step after two converged
+    ones starts from a secant predictor. When the step falls below dp_min the path stops:
+    a limit point (the response rate d|x|/dp has grown tenfold, or the tangent's lowest
+    eigenvalue has nearly vanished) or a failed solve, said in `reason`."""
     t0 = time.perf_counter()
     out = Continuation()
     s = problem.reference() if state is None else state
@@ -357,7 +366,7 @@ def continuation(
     top = max(targets + [0.0])
     load = 0.0
     dp = dp0 if dp0 is not None else max(top / 6.0, 1e-12)
-    dp_min = dp_min if dp_min is not None else max(top * 1e-4, 1e-12)
+    dp_min = dp_min if dp_min is not None else max(top * 1e-3, 1e-12)
     it_total = 0
     ti = 0
     while ti < len(targets) and targets[ti] <= 0.0:
@@ -365,36 +374,38 @@ def continuation(
         ti += 1
     fail_msg = None
     prev: tuple[float, State] | None = None
+    rates: list[float] = []
+    first_loaded: tuple[float, State] | None = None
     while ti < len(targets):
         nxt = targets[ti]
         trial = min(load + dp, nxt)
         if nxt - trial < 0.05 * dp:
             trial = nxt
-        ok = False
+        guess = s
         if prev is not None:  # secant predictor from the last two converged states
             r = (trial - load) / (load - prev[0])
             guess = problem.apply(s, problem.secant(prev[1], s), r)
-            t, ok, its, msg = problem.newton(guess, trial)
-            it_total += its
-        if not ok:
-            t, ok, its, msg = problem.newton(s, trial)
-            it_total += its
+        t, ok, its, msg = problem.newton(guess, trial, maxit=maxit)
+        it_total += its
         if ok:
+            rates.append(float(np.linalg.norm(t.x - s.x)) / (trial - load))
             prev = (load, s)
             s, load = t, trial
+            if first_loaded is None:
+                first_loaded = (load, s)
             out.steps += 1
             if progress:
                 progress(load, s)
             if its <= 4:
                 dp *= 1.6
-            elif its > 10:
+            elif its > 8:
                 dp *= 0.6
             if abs(load - nxt) < 1e-12 * max(1.0, abs(nxt)):
                 out.states.append((nxt, s.copy()))
                 ti += 1
         else:
             fail_msg = msg
-            dp *= 0.4
+            dp *= 0.35
             if dp < dp_min:
                 out.converged = False
                 break
@@ -405,17 +416,25 @@ def continuation(
             f"no converged equilibrium beyond {load:.4g}{unit} (last Newton failure: {fail_msg})"
         )
         if limit_check:
-            lam = problem.lowest_eigenvalue(s, load)
-            lam0 = problem.lowest_eigenvalue(problem.reference(), 0.0)
-            ratio = lam / lam0 if lam0 else float("nan")
-            if np.isfinite(ratio) and ratio < 0.05:
+            growth = rates[-1] / min(rates) if len(rates) >= 2 else 1.0
+            ratio = float("nan")
+            if growth < 10 and first_loaded is not None and first_loaded[1] is not s:
+                lam = problem.lowest_eigenvalue(s, load)
+                lam0 = problem.lowest_eigenvalue(first_loaded[1], first_loaded[0])
+                ratio = lam / lam0 if lam0 else float("nan")
+            if growth >= 10 or (np.isfinite(ratio) and ratio < 0.05):
                 reason = (
-                    f"limit point near {load:.4g}{unit}: the tangent stiffness has nearly vanished "
-                    f"(lowest eigenvalue {ratio:.2g} of its unloaded value); no equilibrium "
-                    "above this load under load control"
+                    f"limit point near {load:.4g}{unit}: the structure stiffens no more "
+                    f"(response rate grew {growth:.3g}x"
+                    + (
+                        f", lowest tangent eigenvalue at {ratio:.2g} of its value"
+                        if np.isfinite(ratio)
+                        else ""
+                    )
+                    + "); no equilibrium above this load under load control"
                 )
             else:
-                reason += f"; tangent still stiff (lowest eigenvalue ratio {ratio:.2g})"
+                reason += f"; not a limit point (response rate grew only {growth:.3g}x)"
         out.reason = reason
     out.wall_s = time.perf_counter() - t0
     return out

@@ -135,14 +135,22 @@ class EmulatorBackend:
 
         self.emulator = Emulator(**kwargs).start()
         self.port = self.emulator.port
+        self._running = True
+
+    def _check(self) -> None:
+        if not self._running:  # same behaviour as a dead simavr harness
+            raise RunFailed("emulator is not running")
 
     def pwm_duty(self) -> float:
+        self._check()
         return self.emulator.pwm_duty()
 
     def set_analog_mV(self, channel: int, mV: float) -> None:
+        self._check()
         self.emulator.set_analog_mV(channel, mV)
 
     def stop(self) -> None:
+        self._running = False
         self.emulator.stop()
 
     def __enter__(self):

@@ -12,7 +12,7 @@ import time
 import tty
 
 import pytest
-from _firmware_helpers import make, needs_toolchain, wait_for
+from _firmware_helpers import BACKENDS, make, needs_toolchain, wait_for
 
 from rig import emulator as emulator_mod
 from rig.emulator import Emulator
@@ -254,3 +254,31 @@ def test_simavr_harness_killed_ends_the_session_within_a_second():
     assert not link.alive
     link.close()
     backend.stop()
+
+
+@pytest.mark.parametrize("kind", BACKENDS)
+def test_backend_interface_and_stopped_backend_raises(kind):
+    from rig.errors import RunFailed
+    from rig.firmware_backend import start_backend
+
+    if kind == "simavr":
+        make("all")
+        make("sim")
+    b = start_backend(kind)
+    assert b.kind == kind and b.port.startswith("/dev/pts/")
+    assert b.pwm_duty() == 0.0
+    b.set_analog_mV(1, 1234.5)
+    with pytest.raises(ValueError):
+        b.set_analog_mV(2, 0)
+    b.stop()
+    with pytest.raises(RunFailed):
+        b.pwm_duty()
+    with pytest.raises(RunFailed):
+        b.set_analog_mV(0, 1000)
+
+
+def test_start_backend_rejects_unknown_kind():
+    from rig.firmware_backend import start_backend
+
+    with pytest.raises(ValueError):
+        start_backend("qemu")

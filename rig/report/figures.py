@@ -209,7 +209,7 @@ def deviation(dev: pd.DataFrame, name: str) -> Figure:
     step = max(1, len(x) // 25)
     ax2.set_xticks(x[::step], labels[::step])
     ax2.set_xlabel("step (in run order)")
-    ax2.legend(loc="upper right")
+    ax2.legend(loc="best")
     caption = (
         "Measured minus predicted angle at each step's measured pressure, in degrees and in % "
         "of the prediction (where the prediction is at least 1 deg); the green band is the "

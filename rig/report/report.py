@@ -180,7 +180,7 @@ def _run_section(run, row, figs, dev, missing, notes) -> str:
         parts.append('<p class="note">While reading: ' + "; ".join(E(n) for n in notes) + "</p>")
     for key in ("angle", "deviation", "tracking", "force", "frames"):
         if key in figs:
-            parts.append(F_html(figs[key], f"{_slug(run.run_id)}-{key}"))
+            parts.append(H.figure_html(figs[key], f"{_slug(run.run_id)}-{key}"))
     parts.append("<h3>Steps compared with the simulator</h3>")
     parts.append(H.steps_table(dev))
     parts.append("<h3>Metadata</h3><div class='grid2'><div><h4>Design</h4>")
@@ -196,10 +196,6 @@ def _run_section(run, row, figs, dev, missing, notes) -> str:
     parts.append(H.events_table(run.events))
     parts.append("</section>")
     return "".join(parts)
-
-
-def F_html(fig, fid):
-    return H.figure_html(fig, fid)
 
 
 DEFINITIONS = [

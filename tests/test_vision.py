@@ -354,3 +354,13 @@ def test_random_hard_frames_are_right_or_refused():
         else:
             assert r.error
     assert n_ok >= 3
+
+
+def test_chessboard_calibration():
+    cam = CameraModel(width=800, height=600, px_per_mm=2.5, dist=(-0.08, 0.0, 0.0, 0.0, 0.0))
+    spec = BoardSpec(kind="chessboard", squares=(8, 6), square_mm=20.0)
+    views = synthetic_views(cam, spec, count=6, seed=4)
+    cal, report = calibrate_camera(views, spec)
+    assert len(report["images_used"]) >= 4
+    assert report["rms_px"] < 0.3
+    assert cal.camera_matrix[0, 0] == pytest.approx(cam.focal_px, rel=0.02)

@@ -53,13 +53,9 @@ def find_board(gray: np.ndarray, spec: BoardSpec, board=None):
     if spec.kind == "chessboard":
         cols, rows = spec.squares
         pattern = (cols - 1, rows - 1)
-        ok, corners = cv2.findChessboardCorners(
-            gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-        )
+        ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
         if not ok:
             return None
-        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
-        corners = cv2.cornerSubPix(gray, corners, (7, 7), (-1, -1), crit)
         grid = np.zeros((pattern[0] * pattern[1], 3), np.float32)
         grid[:, :2] = np.indices(pattern).T.reshape(-1, 2) * spec.square_mm
         grid[:, :2] += spec.square_mm  # inner corners start one square in

@@ -81,6 +81,7 @@ class AngleConfig:
     background: np.ndarray | None = None
     silhouette_threshold: float | None = None  # grey level; None: Otsu
     min_end_px: float = 20.0
+    tube_radius_mm: float = 15.0  # silhouette: the tube's width gives px/mm
     max_silhouette_edge_px: float = 6.0
     fallback: str | None = None  # "silhouette": try it when aruco gives no result
 

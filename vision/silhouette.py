@@ -17,8 +17,6 @@ import numpy as np
 
 from vision.measure import AngleConfig, AngleResult, _fail, _fit_line, _wrap
 
-TUBE_RADIUS_MM = 15.0
-
 
 def _segment(gray, bg, ksize: int, thr=None):
     """Bright-actuator mask; returns (mask, (threshold, diff threshold))."""
@@ -261,7 +259,7 @@ def measure_silhouette(gray: np.ndarray, config: AngleConfig) -> AngleResult:
     chord = float(np.linalg.norm(pt - pb))
     th = math.radians(raw)
     kappa_px = 2 * math.sin(abs(th) / 2) / chord if chord > 0 else 0.0
-    px_per_mm = float(np.mean(end_len)) / (2 * TUBE_RADIUS_MM)
+    px_per_mm = float(np.mean(end_len)) / (2 * config.tube_radius_mm)
     warnings = []
     # cross-check: circle fits of the sides
     if abs(raw) > 15:

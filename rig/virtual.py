@@ -184,7 +184,22 @@ def predict(
         except (OSError, KeyError, ValueError):
             pass
     t0 = time.monotonic()
-    res = solve_path(design, pressures_kPa=pressures.tolist(), progress=progress)
+    # the blocking force solves in a second process while this one solves the path
+    pool = fut = None
+    try:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+        fut = pool.submit(simulator.blocking_force, design, pressures.tolist())
+    except Exception:
+        pool = fut = None
+    try:
+        res = solve_path(design, pressures_kPa=pressures.tolist(), progress=progress)
+    except BaseException:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+        raise
     pts = [pt for pt in res.points if pt.angle_deg is not None]
     if len(pts) < 2:
         pred = _paper_line(pressures)
@@ -203,14 +218,25 @@ def predict(
         a = np.append(a, a[-1] + slope * (max_kPa - p[-2]))
         if cls:
             cls.append(cls[-1])
+    block_source = "simulator"
     try:
-        blocking = simulator.blocking_force(design, pressures.tolist())
+        if fut is not None:
+            blocking = fut.result()
+        else:
+            blocking = simulator.blocking_force(design, pressures.tolist())
         bp = np.array([x[0] for x in blocking], float)
         bf = np.array([abs(x[1]) for x in blocking], float)
-    except Exception:
+        if len(bp) < 2:
+            raise ValueError("blocking force did not converge")
+    except Exception as exc:
+        block_source = f"paper line ({type(exc).__name__}: {exc})"
         bp = pressures
         bf = pressures / 25.0 * 1.3
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
     info = {
+        "block_source": block_source,
         "converged": bool(res.converged),
         "last_converged_kPa": res.last_converged_kPa,
         "solve_s": round(time.monotonic() - t0, 2),
@@ -330,6 +356,7 @@ class VirtualRig:
         physics_hz: float = 200.0,
         prediction: Prediction | None = None,
         progress=None,
+        use_centerline: bool = False,
     ):
         self.backend_kind = backend
         self.blocked = blocked
@@ -357,6 +384,11 @@ class VirtualRig:
         self.render, self.renderer_name = make_renderer()
         self.angle_fn = make_angle_fn()
         self.faults_injected: list[str] = []
+        # Render at the predicted cap angle (constant curvature). The simulator's centerline
+        # is available too, but its last segment's direction is not the cap's rotation (at
+        # 25 kPa 38.8 deg against the cap's 33.0 deg), so frames drawn from it would not show
+        # the predicted angle.
+        self.use_centerline = use_centerline
         self.unplugged = False
         self._frame_seed = seed
         self.hardware = None
@@ -474,7 +506,7 @@ class VirtualRig:
         self._frame_seed += 1
         a = self.angle_deg
         cl = None
-        if self.pred.centerlines_mm and not self.blocked:
+        if self.use_centerline and self.pred.centerlines_mm and not self.blocked:
             # the centerline of the pressure whose predicted angle is the lagged angle
             kPa = float(np.interp(a, self.pred.angles_deg, self.pred.pressures_kPa))
             cl = self.pred.centerline_at(kPa)

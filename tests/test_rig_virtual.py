@@ -1,7 +1,6 @@
 """Every plan on the virtual rig (firmware emulator through ValveLink), and every injected
 fault ending the run vented with the right reason."""
 
-
 import pytest
 
 from rig.plans import Plan

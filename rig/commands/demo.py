@@ -136,14 +136,39 @@ def run(args) -> int:
     return 0
 
 
+def write_prediction(pred, path):
+    """The virtual rig's prediction as a `softbend simulate --json`-like document, so the
+    report shows exactly what the camera and force models used (and need not solve again)."""
+    import json
+
+    doc = {
+        "source": f"softbend demo virtual rig ({pred.source})",
+        "design": pred.design,
+        "converged": bool(pred.info.get("converged", True)),
+        "last_converged_kPa": pred.info.get("last_converged_kPa"),
+        "points": [
+            {"pressure_kPa": float(p), "angle_deg": float(a)}
+            for p, a in zip(pred.pressures_kPa, pred.angles_deg)
+        ],
+        "blocking_force": [
+            {"pressure_kPa": float(p), "force_N": float(f)}
+            for p, f in zip(pred.block_pressures_kPa, pred.block_force_N)
+        ],
+        "info": pred.info,
+    }
+    path.write_text(json.dumps(doc, indent=1, default=str), encoding="utf-8")
+    return path
+
+
 def _report(run_dirs, out, pred):
     try:
         from rig.report import write_report
     except ImportError:
         write_report = None
     if write_report is not None:
+        sim = str(write_prediction(pred, out / "prediction.json"))
         try:
-            return write_report(run_dirs, out=out / "report.html", sim="auto")
+            return write_report(run_dirs, out=out / "report.html", sim=sim)
         except Exception as exc:  # the report is someone else's: fall back, say so
             _log(f"report failed ({type(exc).__name__}: {exc}); writing a summary figure")
     return summary_figure(run_dirs, out / "summary.png", pred)

@@ -26,6 +26,8 @@ TX_RING = 256
 LINE_MAX = 63
 TELEMETRY_MAX_LEN = 64
 OVERPRESSURE_SAMPLES = 3
+MON_LOST_ADC = 102  # A0 below 0.5 V while ARMED
+MON_LOST_SAMPLES = 3
 MAX_ARGS = 5
 KNOWN = {"ID", "ARM", "DIS", "VENT", "SET", "CLR", "HB", "ST", "STREAM", "LIM", "WD", "CAL", "WDT"}
 REASONS = {1: "crc", 2: "syntax", 3: "overflow", 4: "unknown", 5: "arg", 6: "state"}
@@ -136,6 +138,7 @@ class Emulator:
         self.wd_ms = hw.HOST_WD_DEF_MS
         self.last_host_ms = 0
         self.over_n = 0
+        self.lost_n = 0
         self.stream_hz = self.tel_acc = self.tel_seq = 0
         self.cnt = dict.fromkeys(("crc", "syn", "ovf", "unk", "rtv", "drop"), 0)
         self.line = bytearray()
@@ -334,7 +337,7 @@ class Emulator:
         if cmd == "CLR" and n == 0:
             if self.mon_dk > self.trip_dk:
                 raise _Err(6)
-            self.faults = self.over_n = 0
+            self.faults = self.over_n = self.lost_n = 0
             if self.state == F:
                 self.state = D
             return f" state={self.state}"
@@ -411,6 +414,12 @@ class Emulator:
                 self._fault(0x04)
         else:
             self.over_n = 0
+        if self.state == A and self.mon < MON_LOST_ADC:
+            self.lost_n += 1
+            if self.lost_n >= MON_LOST_SAMPLES:
+                self._fault(0x08)
+        else:
+            self.lost_n = 0
         if self.state == A and now_ms - self.last_host_ms > self.wd_ms:
             self._fault(0x01)
         if self.state != A:

@@ -26,6 +26,7 @@ HOST_WD_MIN_MS = 100
 HOST_WD_MAX_MS = 5000
 STREAM_MAX_HZ = 500
 HW_WDT_MS = 250
+MON_LOST_ADC = 102  # A0 below 0.5 V while ARMED: monitor-lost fault
 CAL_DEFAULT = {"cz": 0, "cs": 4551, "mz": 2048, "ms": 910}
 
 KPA_PER_COUNT = VALVE_FULL_KPA / PWM_COUNTS  # 0.22 kPa per PWM count

@@ -14,7 +14,12 @@ RT_VENT = b"!"
 MAX_REQUEST_LEN = 63
 
 STATES = {"D": "DISARMED", "A": "ARMED", "F": "FAULT"}
-FAULT_BITS = {0x01: "host-watchdog", 0x02: "max-command", 0x04: "overpressure"}
+FAULT_BITS = {
+    0x01: "host-watchdog",
+    0x02: "max-command",
+    0x04: "overpressure",
+    0x08: "monitor-lost",
+}
 ERROR_CODES = {
     1: "crc",
     2: "syntax",

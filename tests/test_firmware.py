@@ -85,6 +85,7 @@ def test_hardware_py_mirrors_the_config_header():
         "HOST_WD_MAX_MS": hw.HOST_WD_MAX_MS,
         "STREAM_MAX_HZ": hw.STREAM_MAX_HZ,
         "HW_WDT_MS": hw.HW_WDT_MS,
+        "MON_LOST_ADC": hw.MON_LOST_ADC,
         "CAL_DEF_CZ": hw.CAL_DEFAULT["cz"],
         "CAL_DEF_CS": hw.CAL_DEFAULT["cs"],
         "CAL_DEF_MZ": hw.CAL_DEFAULT["mz"],

@@ -244,6 +244,23 @@ def test_overpressure_trip_latches(link, backend):
     backend.set_analog_mV(0, hw.MON_ZERO_MV)
 
 
+def test_monitor_lost_while_armed_vents_and_latches(link, backend):
+    backend.set_analog_mV(0, 0)  # monitor wire off: disarmed, that is not a fault
+    time.sleep(0.02)
+    assert link.status()["state"] == "DISARMED"
+    backend.set_analog_mV(0, hw.MON_ZERO_MV)
+    time.sleep(0.02)
+    link.arm()
+    link.set_counts(60)
+    assert wait_for(lambda: backend.pwm_duty() > 0)
+    backend.set_analog_mV(0, 300)  # 0.3 V: no live ITV2050 reads that
+    assert wait_for(lambda: backend.pwm_duty() == 0.0, 0.2)
+    st = link.status()
+    assert st["state"] == "FAULT" and st["fault_names"] == ["monitor-lost"]
+    backend.set_analog_mV(0, hw.MON_ZERO_MV)
+    link.clear_fault()
+
+
 def test_realtime_vent_byte_mid_frame(link, backend):
     link.arm()
     link.set_counts(100)

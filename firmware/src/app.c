@@ -650,7 +650,7 @@ void app_tick(uint16_t mon_adc, uint16_t a1_adc)
     last_mon = mon_adc;
     last_a1 = a1_adc;
     last_mon_dk = cal_mon_dkPa(&cal, mon_adc);
-    drive(ctl_tick(&ctl, hal_millis(), last_mon_dk));
+    drive(ctl_tick(&ctl, hal_millis(), last_mon_dk, mon_adc));
     if (stream_hz) {
         tel_acc += stream_hz;
         if (tel_acc >= 1000) {

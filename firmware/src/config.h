@@ -47,6 +47,8 @@
 #define LIMIT_MAX_DKPA_CAP 300   /* 30.0 kPa maximum command */
 #define LIMIT_TRIP_DKPA_CAP 360  /* 36.0 kPa overpressure trip on the monitor */
 #define OVERPRESSURE_SAMPLES 3   /* consecutive A0 samples above the trip */
+#define MON_LOST_ADC 102         /* A0 below 0.5 V while ARMED: monitor wire off / valve unpowered */
+#define MON_LOST_SAMPLES 3
 #define SLEW_DEF_CPS 1000U       /* command slew limit, counts per second (~220 kPa/s) */
 #define HOST_WD_DEF_MS 500U
 #define HOST_WD_MIN_MS 100U

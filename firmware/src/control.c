@@ -15,6 +15,7 @@ void ctl_init(ctl_t *c)
     c->wd_ms = HOST_WD_DEF_MS;
     c->last_host_ms = 0;
     c->over_n = 0;
+    c->lost_n = 0;
 }
 
 void ctl_fault(ctl_t *c, uint8_t bits)
@@ -76,7 +77,7 @@ void ctl_host_seen(ctl_t *c, uint32_t now_ms)
     c->last_host_ms = now_ms;
 }
 
-uint16_t ctl_tick(ctl_t *c, uint32_t now_ms, int32_t mon_dkPa)
+uint16_t ctl_tick(ctl_t *c, uint32_t now_ms, int32_t mon_dkPa, uint16_t mon_adc)
 {
     if (mon_dkPa > c->trip_dkPa) {
         if (c->over_n < OVERPRESSURE_SAMPLES)
@@ -85,6 +86,14 @@ uint16_t ctl_tick(ctl_t *c, uint32_t now_ms, int32_t mon_dkPa)
             ctl_fault(c, F_OVERPRESSURE);
     } else {
         c->over_n = 0;
+    }
+    /* ARMED with the monitor below 0.5 V (a live ITV2050 reads >= 1 V): no overpressure
+     * protection left, so vent */
+    if (c->state == ST_ARMED && mon_adc < MON_LOST_ADC) {
+        if (++c->lost_n >= MON_LOST_SAMPLES)
+            ctl_fault(c, F_MON_LOST);
+    } else {
+        c->lost_n = 0;
     }
     /* strictly more than wd_ms: never earlier than the timeout */
     if (c->state == ST_ARMED && (uint32_t)(now_ms - c->last_host_ms) > c->wd_ms)

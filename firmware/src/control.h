@@ -4,7 +4,7 @@
 #include <stdint.h>
 
 enum { ST_DISARMED = 0, ST_ARMED = 1, ST_FAULT = 2 };
-enum { F_HOST_WD = 0x01, F_MAX_CMD = 0x02, F_OVERPRESSURE = 0x04 };
+enum { F_HOST_WD = 0x01, F_MAX_CMD = 0x02, F_OVERPRESSURE = 0x04, F_MON_LOST = 0x08 };
 enum { CTL_OK = 0, CTL_ERR_STATE = 6, CTL_ERR_LIMIT = 7 };
 
 typedef struct {
@@ -20,6 +20,7 @@ typedef struct {
     uint16_t wd_ms;
     uint32_t last_host_ms;
     uint8_t over_n;
+    uint8_t lost_n;
 } ctl_t;
 
 void ctl_init(ctl_t *c);
@@ -29,7 +30,7 @@ uint8_t ctl_clear(ctl_t *c, int32_t mon_dkPa);
 uint8_t ctl_set(ctl_t *c, int32_t counts);  /* target; above max: fault */
 void ctl_host_seen(ctl_t *c, uint32_t now_ms);
 void ctl_fault(ctl_t *c, uint8_t bits);
-/* One 1 ms step: watchdog, overpressure, slew. Returns the command to drive. */
-uint16_t ctl_tick(ctl_t *c, uint32_t now_ms, int32_t mon_dkPa);
+/* One 1 ms step: watchdog, overpressure, monitor lost, slew. Returns the command to drive. */
+uint16_t ctl_tick(ctl_t *c, uint32_t now_ms, int32_t mon_dkPa, uint16_t mon_adc);
 char ctl_state_letter(const ctl_t *c);
 #endif

@@ -244,6 +244,24 @@ static void test_overpressure(void)
     CHECK(app_ctl()->state == ST_FAULT);
 }
 
+static void test_monitor_lost(void)
+{
+    boot();
+    tick(10, 0, 0); /* disarmed: a missing monitor is not a fault yet */
+    CHECK(app_ctl()->state == ST_DISARMED);
+    req("ARM");
+    req("SET C 50");
+    tick(2, 101, 0);
+    CHECK(app_ctl()->state == ST_ARMED);
+    tick(1, 102, 0); /* 0.5 V: run broken */
+    tick(2, 0, 0);
+    CHECK(app_ctl()->state == ST_ARMED);
+    tick(1, 0, 0);
+    CHECK(app_ctl()->state == ST_FAULT && app_ctl()->faults == F_MON_LOST && pwm == 0);
+    CHECK(strstr(req("ST"), "faults=08 "));
+    CHECK(strstr(req("CLR"), "OK"));
+}
+
 static void test_framing_errors(void)
 {
     boot();
@@ -469,6 +487,7 @@ int main(void)
     test_max_command_latches();
     test_host_watchdog();
     test_overpressure();
+    test_monitor_lost();
     test_framing_errors();
     test_rx_overrun_marks_line();
     test_realtime_vent();

@@ -282,3 +282,68 @@ def test_start_backend_rejects_unknown_kind():
 
     with pytest.raises(ValueError):
         start_backend("qemu")
+
+
+def _script_replies(port: str) -> list[str]:
+    """Replies of one scripted session (good and bad frames), time-dependent fields masked."""
+    import re
+
+    from rig.protocol import encode_request, frame
+
+    script = [
+        encode_request(1, "ID"),
+        encode_request(2, "ST"),
+        encode_request(3, "SET", "C", 5),
+        encode_request(4, "ARM"),
+        encode_request(5, "SET", "P", "12.3"),
+        encode_request(6, "SET", "P", "12.34"),
+        encode_request(7, "SET", "C", 99999),
+        encode_request(8, "LIM"),
+        encode_request(9, "LIM", "20.0", "25.0", 500),
+        encode_request(10, "SET", "C", 92),
+        encode_request(11, "ARM"),
+        encode_request(12, "CLR"),
+        encode_request(13, "WD", 99),
+        encode_request(14, "WD", 300),
+        encode_request(15, "STREAM", 501),
+        encode_request(16, "CAL"),
+        encode_request(17, "CAL", 1, 2, 3),
+        encode_request(18, "CAL", 0, 0, 0, 0),
+        encode_request(19, "NOPE"),
+        encode_request(20, "HB", 1),
+        b"21 HB*0000\n",
+        b"22 HB\n",
+        b"23 " + b"X" * 80 + b"\n",
+        frame("x HB"),
+        frame("24 SET C 1 2 3 4 5 6"),
+        encode_request(25, "VENT"),
+        encode_request(26, "DIS"),
+        encode_request(27, "LIM", "30.0", "36.0", 1000),
+        encode_request(28, "ST"),
+    ]
+    out = []
+    with ValveLink(port, heartbeat_s=None) as link:
+        for data in script:
+            r = link.transact_raw(data, seq=None, timeout_s=1.0)
+            assert r is not None, data
+            out.append(re.sub(r" (t|build|fw|cmd)=\S+", r" \1=*", r.raw))
+    return out
+
+
+@pytest.mark.simavr
+@needs_toolchain
+def test_emulator_and_real_firmware_answer_alike():
+    from rig.firmware_backend import start_backend
+
+    make("all")
+    make("sim")
+    replies = {}
+    for kind in ("emulator", "simavr"):
+        b = start_backend(kind)
+        try:
+            replies[kind] = _script_replies(b.port)
+        finally:
+            b.stop()
+    for emu_reply, fw_reply in zip(replies["emulator"], replies["simavr"]):
+        assert emu_reply == fw_reply
+    assert len(replies["emulator"]) == len(replies["simavr"]) == 29

@@ -40,8 +40,9 @@ def edge(tmp_path_factory):
         root, "bare", shore="90A", cycles=1, setpoints=(0, 10, 20), frames=False, force=False,
         calibrator=False, seed=3,
     )  # fmt: skip
+    block = make_run(root, "block", cycles=1, setpoints=(0, 10, 20), kind="block", seed=2)
     out = root / "rep" / "edge.html"
-    return {"root": root, "aborted": aborted, "bare": bare, "out": out}
+    return {"root": root, "aborted": aborted, "bare": bare, "block": block, "out": out}
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +53,8 @@ def edge_cli(edge):
     buf, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
         code = main(
-            ["report", str(edge["aborted"]), str(edge["bare"]), "--out", str(edge["out"]),
-             "--sim", "none", "--json"]
+            ["report", str(edge["aborted"]), str(edge["bare"]), str(edge["block"]),
+             "--out", str(edge["out"]), "--sim", "none", "--json"]
         )  # fmt: skip
     return {**edge, "code": code, "stdout": buf.getvalue(), "stderr": err.getvalue()}
 
@@ -295,22 +296,38 @@ def test_sim_auto_runs_the_simulator_once_then_reads_the_cache(tmp_path, monkeyp
     monkeypatch.setattr(simulator, "solve_path", fake_solve, raising=False)
     monkeypatch.setattr(simulator, "blocking_force", fake_force, raising=False)
     ramp = make_run(tmp_path, "ramp", cycles=1, setpoints=(0, 10, 20), frames=False, force=False)
-    block = make_run(tmp_path, "block", cycles=1, setpoints=(0, 10, 20), kind="block", seed=2)
     cache = tmp_path / "cache"
-    html = write_report([ramp, block], out=tmp_path / "a.html", sim="auto", cache_dir=cache)
+    html = write_report([ramp], out=tmp_path / "a.html", sim="auto", cache_dir=cache)
     doc = json.loads((tmp_path / "a_summary.json").read_text())
-    assert calls == ["path", "force"] and doc["sim"]["solves"] == 2
-    runs = {r["run_id"]: r for r in doc["runs"]}
-    assert runs["ramp"]["sim_source"] == "simulator" and runs["ramp"]["n_compared"] == 3
-    assert "a blocking-force run holds the tip" in " ".join(runs["block"]["missing"])
-    assert (tmp_path / "a_figures" / "block_force.svg").is_file()
-    assert not (tmp_path / "a_figures" / "block_angle.svg").exists()
-    assert "simulator blocking force" in html.read_text()
-    write_report([ramp], out=tmp_path / "b.html", sim="auto", cache_dir=cache)
-    doc = json.loads((tmp_path / "b_summary.json").read_text())
-    assert calls == ["path", "force"]  # nothing solved again
-    assert doc["sim"]["cache_hits"] == 1 and doc["runs"][0]["sim_source"] == "simulator (cached)"
-    assert doc["runs"][0]["max_abs_dev_pct"] == runs["ramp"]["max_abs_dev_pct"]
+    assert calls == ["path"] and doc["sim"]["solves"] == 1
+    row = doc["runs"][0]
+    assert row["sim_source"] == "simulator" and row["n_compared"] == 3
+    assert "+/-10 %" in html.read_text()
+    # the same design and pressures again (a second report): from the disk cache
+    design = json.loads((ramp / "manifest.json").read_text())["design"]
+    again = SimRunner(cache_dir=cache)
+    pred = again.predict(design, [0.0, 10.0, 20.0])
+    assert calls == ["path"] and again.hits == 1 and pred.source == "simulator (cached)"
+    assert pred.angle_at([10.0])[0] == pytest.approx(13.0)
+    # a block run's prediction is the blocking force, cached the same way
+    force = SimRunner(cache_dir=cache).predict_force(design, [0.0, 10.0])
+    assert calls == ["path", "force"] and force.force == [(0.0, 0.0), (10.0, 0.5)]
+    SimRunner(cache_dir=cache).predict_force(design, [0.0, 10.0])
+    assert calls == ["path", "force"]
+
+
+def test_a_block_run_reports_force_not_angle(edge_cli):
+    doc = json.loads(edge_cli["stdout"])
+    block = {r["run_id"]: r for r in doc["runs"]}["block"]
+    assert "a blocking-force run holds the tip" in " ".join(block["missing"])
+    assert block["max_force_N"] == pytest.approx(recompute_force(edge_cli["block"]))
+    figs = edge_cli["out"].parent / "edge_figures"
+    assert (figs / "block_force.svg").is_file() and not (figs / "block_angle.svg").exists()
+
+
+def recompute_force(run_dir: Path) -> float:
+    with (run_dir / "steps.csv").open() as f:
+        return max(float(r["force_N"]) for r in csv.DictReader(f) if r["force_N"])
 
 
 def _real_simulator() -> bool:

@@ -364,3 +364,13 @@ def test_chessboard_calibration():
     assert len(report["images_used"]) >= 4
     assert report["rms_px"] < 0.3
     assert cal.camera_matrix[0, 0] == pytest.approx(cam.focal_px, rel=0.02)
+
+
+def test_small_markers_in_a_large_frame_are_measured():
+    scene = Scene(marker_mm=7.0)
+    cam = CameraModel(1920, 1080, px_per_mm=4.5)
+    img, truth = render_frame(30.0, camera=cam, scene=scene, noise=3, seed=1)
+    assert truth.marker_px < 35
+    r = measure_angle(img, AngleConfig(marker_mm=7.0))
+    assert r.ok, r.error
+    assert r.signed_angle_deg == pytest.approx(truth.signed_angle_deg, abs=0.2)

@@ -439,6 +439,12 @@ def _aruco(gray: np.ndarray, config: AngleConfig, rois=None) -> AngleResult:
     method = "aruco"
     found = detect_markers(gray, config, rois)
     names = {"base": config.base_id, "tip": config.tip_id}
+    scaled = config.detect_long_side_px and max(gray.shape) > config.detect_long_side_px * 1.1
+    if scaled and not rois and any(names[r] not in found for r in names):
+        # small markers may vanish on the reduced copy: look again at full size
+        import dataclasses
+
+        found = detect_markers(gray, dataclasses.replace(config, detect_long_side_px=0))
     for role in ("tip", "base"):
         mid = names[role]
         if mid not in found:

@@ -39,6 +39,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--negatives", type=int, default=60, help="frames without a tip marker")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="small sets (a smoke run)")
+    parser.add_argument(
+        "--only", choices=["accuracy", "speed"], help="run only the accuracy sets or the speed part"
+    )
 
 
 def frame_spec(i: int, n: int, rng: np.random.Generator, resolutions=None) -> dict:
@@ -295,11 +298,20 @@ def run(args) -> dict:
     n = 24 if args.quick else max(args.frames, 1)
     nt = 12 if args.quick else max(args.tilted, 1)
     nn = 12 if args.quick else max(args.negatives, 1)
-    sq = square_set(n, args.seed)
-    tl = tilted_set(nt, args.seed)
-    neg = negative_set(nn, args.seed)
-    mot = motion_set(max(nn // 2, 4), args.seed)
-    sp = speed(args.quick)
+    only = getattr(args, "only", None)
+    empty = {"mean_deg": None, "max_deg": None}
+    if only != "speed":
+        sq = square_set(n, args.seed)
+        tl = tilted_set(nt, args.seed)
+        neg = negative_set(nn, args.seed)
+        mot = motion_set(max(nn // 2, 4), args.seed)
+    else:
+        sq = {"aruco": empty, "silhouette": empty}
+        tl = {"calibrated": empty}
+        neg = {"n": 0, "with_result": None}
+        mot = {"n": 0}
+    keys = ["aruco_full_1080p_fps", "aruco_tracked_1080p_fps", "silhouette_1080p_fps"]
+    sp = speed(args.quick) if only != "accuracy" else {k: None for k in keys}
     measured = {
         "aruco_square_mean_deg": sq["aruco"]["mean_deg"],
         "aruco_square_max_deg": sq["aruco"]["max_deg"],
@@ -309,7 +321,7 @@ def run(args) -> dict:
         "aruco_tracked_1080p_fps": sp["aruco_tracked_1080p_fps"],
         "silhouette_1080p_fps": sp["silhouette_1080p_fps"],
     }
-    cpu = {k: sp[k + "_cpu"] for k in measured if k.endswith("fps")}
+    cpu = {k: sp.get(k + "_cpu") for k in measured if k.endswith("fps")}
     checks = {}
     for k, goal in TARGETS.items():
         v = measured[k]
@@ -317,15 +329,22 @@ def run(args) -> dict:
         checks[k] = {"measured": v, "goal": goal, "met": bool(passed)}
         if k in cpu:  # speed: wall clock (above) and CPU time of the single thread
             checks[k]["measured_cpu"] = cpu[k]
-            checks[k]["met_cpu"] = bool(cpu[k] >= goal)
+            checks[k]["met_cpu"] = cpu[k] is not None and cpu[k] >= goal
     checks["negatives_without_result"] = {
         "measured": neg["with_result"],
         "goal": 0,
         "met": neg["with_result"] == 0,
     }
+    if only:  # targets of the part not run are not judged
+        checks = {k: v for k, v in checks.items() if v["measured"] is not None}
     return {
         "threads": 1,
-        "frames": {"square": n, "tilted": nt, "negative": nn, "motion": mot["n"]},
+        "frames": {
+            "square": n if only != "speed" else 0,
+            "tilted": nt if only != "speed" else 0,
+            "negative": nn if only != "speed" else 0,
+            "motion": mot["n"],
+        },
         "square": sq,
         "tilted": tl,
         "negative": neg,

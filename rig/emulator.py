@@ -454,16 +454,29 @@ class Emulator:
     def _run(self) -> None:
         byte_s = 10.0 / self.baud
         credit = 0.0
+        wire = bytearray()  # host -> device bytes still "on the line"
+        rx_credit = 0.0
+        last_rx = time.monotonic()
         while not self._stop.is_set():
             try:
-                r, _, _ = select.select([self.master_fd], [], [], 0.0005)
-                data = os.read(self.master_fd, 4096) if r else b""
+                if len(wire) < 4096:  # a full line pushes back on the host's writes
+                    r, _, _ = select.select([self.master_fd], [], [], 0.0005)
+                    if r:
+                        wire += os.read(self.master_fd, 4096)
+                else:
+                    time.sleep(0.0005)
             except (BlockingIOError, InterruptedError):
-                data = b""
+                pass
             except OSError:  # the host end went away (EIO): keep running, as a Nano would
-                data = b""
                 time.sleep(0.001)
             now = time.monotonic()
+            # host -> device at the line's byte rate, like the Nano's UART receiver
+            rx_credit = rx_credit + (now - last_rx) / byte_s if wire else 0.0
+            last_rx = now
+            n = min(len(wire), int(rx_credit))
+            data = bytes(wire[:n])
+            del wire[:n]
+            rx_credit -= n
             with self._lock:
                 if self.hang_until is not None:
                     if now >= self.hang_until:  # the hardware watchdog bites: reboot
@@ -475,22 +488,30 @@ class Emulator:
                         )
                     else:
                         data = b""
-                # the line's byte rate: credit accrues with wall time (capped at one ring)
-                credit = min(credit + (now - self._last_tx) / byte_s, TX_RING)
+                # device -> host at the line's byte rate: the line time since the last
+                # pass is shared out over the ticks run now (a stall is caught up with the
+                # UART draining as the ticks replay); an idle line banks no credit
+                line_bytes = (now - self._last_tx) / byte_s
                 self._last_tx = now
                 if self.hang_until is None:
                     if data:
                         self._rx_bytes(data)
                     self._poll()
-                    now_ms = self.millis()
-                    per_ms = 0.001 / byte_s
-                    while self._last_tick < now_ms:
-                        # catching up after a stall: the UART drains while the ticks run
+                    due = self.millis() - self._last_tick
+                    per_tick = line_bytes / due if due > 0 else 0.0
+                    for _ in range(max(0, due)):
                         self._last_tick += 1
                         self._tick(self._last_tick)
                         self._poll()
-                        credit -= self._transmit(min(credit, per_ms))
+                        credit = min(credit + per_tick, TX_RING)
+                        credit -= self._transmit(credit)
+                    if due <= 0:
+                        credit = min(credit + line_bytes, TX_RING)
+                else:
+                    credit = min(credit + line_bytes, TX_RING)
                 credit -= self._transmit(credit)
+                if not self.tx:
+                    credit = min(credit, 1.0)
 
     def _transmit(self, credit: float) -> int:
         n = int(credit)

@@ -10,12 +10,20 @@
 #include "config.h"
 #include "hal.h"
 
-/* Reset cause: MCUSR must be read and cleared, and the watchdog stopped, before main. */
+/* Reset cause: MCUSR must be read and cleared, and the watchdog stopped, before main.
+ * Optiboot (the Nano's "new" bootloader) clears MCUSR itself and hands its old value to
+ * the application in r2: save r2 first thing (.init0), use it when MCUSR reads 0. */
 uint8_t mcusr_saved __attribute__((section(".noinit")));
+uint8_t boot_r2 __attribute__((section(".noinit")));
+void save_r2(void) __attribute__((naked, used, section(".init0")));
+void save_r2(void)
+{
+    __asm__ __volatile__("sts %0, r2\n" : "=m"(boot_r2) :);
+}
 void early_init(void) __attribute__((naked, used, section(".init3")));
 void early_init(void)
 {
-    mcusr_saved = MCUSR;
+    mcusr_saved = MCUSR ? MCUSR : boot_r2;
     MCUSR = 0;
     wdt_disable();
 }

@@ -1,0 +1,152 @@
+"""The actuator model end to end: path, layouts, mesh convergence, blocking force, CLI."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rig.cli import main
+from simulator import Design, PathResult, blocking_force, solve_path
+
+
+@pytest.fixture(scope="module")
+def prototype() -> PathResult:
+    return solve_path(Design(), [0, 5, 15, 25])
+
+
+def test_prototype_path_bends_toward_the_ppr_side(prototype):
+    res = prototype
+    assert res.converged and res.reason is None and res.last_converged_kPa == 25
+    assert [p.pressure_kPa for p in res.points] == [0, 5, 15, 25]
+    angles = [p.angle_deg for p in res.points]
+    assert angles[0] == pytest.approx(0, abs=1e-9)
+    assert all(b > a for a, b in zip(angles, angles[1:]))
+    tip = res.points[-1].tip_mm
+    # PPR cells are at s in [pi R, 2 pi R): the -y side
+    assert tip[1] < -5 and abs(tip[0]) < 0.05 * abs(tip[1])
+    # the angle is the top cap's: consistent with the chord of the centreline's end
+    cl = res.centerline_mm(3)
+    assert cl.shape == (Design().n + 1, 3)
+    assert np.allclose(cl[0], 0, atol=1e-9) and np.allclose(cl[-1], tip)
+    vols = [p.volume_mm3 for p in res.points]
+    assert vols[0] == pytest.approx(math.pi * 15**2 * 80, rel=0.03)
+    assert all(b > a for a, b in zip(vols, vols[1:]))
+    assert res.points[-1].max_stretch > 1.0 and res.points[-1].max_beam_strain > 0
+    assert res.dofs > 1000 and res.newton_iterations > 0
+
+
+def test_prototype_is_near_the_experiment_at_25_kPa(prototype):
+    # b was calibrated once on this number (README); this guards the calibration
+    assert prototype.points[-1].angle_deg == pytest.approx(34.0, rel=0.10)
+
+
+def test_to_dict_is_the_json_document(prototype):
+    doc = json.loads(json.dumps(prototype.to_dict()))
+    assert set(doc) >= {"design", "points", "converged", "last_converged_kPa", "dofs", "wall_s"}
+    assert set(doc["points"][0]) >= {"pressure_kPa", "angle_deg", "tip_mm", "volume_mm3"}
+    assert doc["design"]["E_MPa"] == pytest.approx(7.02)
+
+
+@pytest.mark.parametrize("layout", ["ppr", "npr"])
+def test_uniform_layouts_do_not_bend(layout):
+    res = solve_path(Design(layout=layout), [0, 30])
+    assert res.converged, res.reason
+    assert res.points[-1].angle_deg < 0.5
+    assert res.points[-1].volume_mm3 > res.points[0].volume_mm3 * 1.1  # it did inflate
+
+
+def test_graded_layout_map_bends_less_than_the_half_layout(prototype):
+    rows = ["N" * 8 + "P" * 8] * 4 + ["P" * 16] * 4  # only the bottom half is programmed
+    res = solve_path(Design(layout=rows), [0, 15])
+    assert res.converged
+    assert 0.5 < res.points[-1].angle_deg < prototype.points[2].angle_deg
+
+
+@pytest.mark.slow
+def test_mesh_convergence_default_within_2_percent_of_twice_finer(prototype):
+    fine = solve_path(Design(), [0, 15], nsub=2)
+    assert fine.dofs > 2 * prototype.dofs
+    assert prototype.points[2].angle_deg == pytest.approx(fine.points[-1].angle_deg, rel=0.02)
+
+
+@pytest.mark.slow
+def test_tube_node_choice_is_a_stated_modelling_choice(prototype):
+    """Triangles that also use the beam subdivision nodes let the rubber follow the beams
+    between junctions: a different model, not a mesh refinement (notes: about 20 %)."""
+    alt = solve_path(Design(), [0, 15], nsub=2, tube_nodes="all")
+    assert alt.converged
+    assert alt.mesh["triangles"] > prototype.mesh["triangles"]
+    a, b = alt.points[-1].angle_deg, prototype.points[2].angle_deg
+    assert abs(a - b) / b > 0.02
+
+
+def test_blocking_force_grows_with_pressure():
+    out = blocking_force(Design(), [5, 10])
+    assert [p for p, _ in out] == [5, 10]
+    assert 0 < out[0][1] < out[1][1]
+
+
+def test_not_converged_is_an_answer_with_the_path_so_far():
+    soft = Design(E_MPa=0.2, b_mm=1.0, t_mm=1.0)  # the lattice barely holds the tube
+    res = solve_path(soft, [0, 2, 30])
+    assert not res.converged
+    assert res.reason and ("limit point" in res.reason or "no converged" in res.reason)
+    assert 2 <= res.last_converged_kPa < 30
+    assert [p.pressure_kPa for p in res.points] == [0, 2]
+    assert res.to_dict()["converged"] is False
+
+
+def test_cli_simulate_json(capsys, tmp_path):
+    rc = main(
+        [
+            "simulate",
+            "--pressures",
+            "5",
+            "--hardness",
+            "80A",
+            "--json",
+            "--png",
+            str(tmp_path / "a.png"),
+            "--vtu",
+            str(tmp_path / "vtu"),
+        ]
+    )
+    out, err = capsys.readouterr()
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc["design"]["E_MPa"] == pytest.approx(11.76)
+    assert [p["pressure_kPa"] for p in doc["points"]] == [0, 5]
+    assert doc["points"][1]["angle_deg"] > 0.5
+    assert doc["converged"] is True and doc["last_converged_kPa"] == 5
+    assert doc["dofs"] > 0 and doc["wall_s"] > 0
+    assert "kPa" in err  # progress on stderr
+    assert (tmp_path / "a.png").stat().st_size > 1000
+    assert len(list((tmp_path / "vtu").glob("*.vtu"))) == 2
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["simulate", "--layout", "zigzag"], "layout"),
+        (["simulate", "--E", "7", "--hardness", "70A"], "not allowed"),
+        (["simulate", "--n", "0"], "at least 1"),
+        (["simulate", "--pressures", "40"], "maximum"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(capsys, argv, words):
+    with pytest.raises(SystemExit) as exc:
+        rc = main(argv)
+        raise SystemExit(rc)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and "\n" not in err
+
+
+def test_cli_design_file(tmp_path, capsys):
+    p = tmp_path / "d.toml"
+    p.write_text("n = 7\nE_MPa = 9.0\n")
+    rc = main(["simulate", "--design", str(p), "--n", "9", "--pressures", "2", "--json"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["design"]["n"] == 9 and doc["design"]["E_MPa"] == 9.0

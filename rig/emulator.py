@@ -503,7 +503,7 @@ class Emulator:
                         self._last_tick += 1
                         self._tick(self._last_tick)
                         self._poll()
-                        credit = min(credit + per_tick, TX_RING)
+                        credit += per_tick  # real line time: never capped
                         credit -= self._transmit(credit)
                     if due <= 0:
                         credit = min(credit + line_bytes, TX_RING)

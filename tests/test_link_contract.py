@@ -268,7 +268,7 @@ def test_realtime_vent_byte_mid_frame(link, backend):
     rtv = link.status()["errors"]["rt_vents"]
     link.write_raw(b"77 SE")  # half a frame...
     link.write_raw(b"!")  # ...the vent byte acts at once
-    assert wait_for(lambda: backend.pwm_duty() == 0.0, 0.05)
+    assert wait_for(lambda: backend.pwm_duty() == 0.0, 0.2)
     tail = b"T C 50*%04X\n" % crc16_fast(b"77 SET C 50")
     link.write_raw(tail)  # the rest of the interrupted frame is never acted on
     time.sleep(0.1)

@@ -40,8 +40,8 @@ $(BUILD):
 
 # build_id.h changes only when the git revision does (keeps make incremental)
 $(BUILD)/build_id.h: FORCE | $(BUILD)
-	@echo '#define BUILD_ID "$(BUILD_ID)"' > $@.tmp
-	@cmp -s $@.tmp $@ || mv $@.tmp $@; rm -f $@.tmp
+	@t=$@.$$$$.tmp; echo '#define BUILD_ID "$(BUILD_ID)"' > $$t; \
+	  cmp -s $$t $@ || mv -f $$t $@; rm -f $$t
 
 $(BUILD)/app.o: $(BUILD)/build_id.h
 $(BUILD)/%.o: src/%.c src/*.h | $(BUILD)

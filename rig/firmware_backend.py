@@ -41,9 +41,16 @@ _SIMAVR_HEADERS = ("/usr/include/simavr/sim_avr.h", "/usr/local/include/simavr/s
 
 def build(target: str = "sim", quiet: bool = True) -> subprocess.CompletedProcess:
     """`make -C firmware TARGET` (incremental); raises RunFailed with make's last lines."""
-    proc = subprocess.run(
-        ["make", "-C", str(FIRMWARE_DIR), target], capture_output=True, text=True, timeout=300
-    )
+    import fcntl
+    import tempfile
+
+    # several processes (test suites, a demo) may build at once: one make at a time
+    lock = Path(tempfile.gettempdir()) / "softbend-firmware-build.lock"
+    with open(lock, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        proc = subprocess.run(
+            ["make", "-C", str(FIRMWARE_DIR), target], capture_output=True, text=True, timeout=300
+        )
     if proc.returncode != 0:
         tail = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:])
         raise RunFailed(f"firmware build failed (make {target}): {tail}")

@@ -8,7 +8,7 @@ from functools import cache
 
 import pytest
 
-from rig.firmware_backend import FIRMWARE_DIR, toolchain_missing
+from rig.firmware_backend import FIRMWARE_DIR, toolchain_missing  # noqa: F401 (re-export)
 
 MISSING = toolchain_missing()
 needs_toolchain = pytest.mark.skipif(MISSING is not None, reason=f"toolchain absent: {MISSING}")
@@ -22,11 +22,9 @@ BACKENDS = [
 @cache
 def make(target: str = "all") -> subprocess.CompletedProcess:
     """`make -C firmware TARGET` once per test session (make itself is incremental)."""
-    proc = subprocess.run(
-        ["make", "-C", str(FIRMWARE_DIR), target], capture_output=True, text=True, timeout=300
-    )
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    return proc
+    from rig.firmware_backend import build
+
+    return build(target)  # raises RunFailed with make's last lines
 
 
 def wait_for(predicate, timeout_s: float = 1.0, interval_s: float = 0.002):

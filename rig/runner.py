@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import statistics
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -257,17 +258,37 @@ class Runner:
 
     # -- frames and angle ---------------------------------------------------------------------
     def grab(self):
-        """One frame and its angle: (angle_deg|None, ok|None, frame, t_s)."""
-        frame = self.rig.camera.grab()
-        t_s = self.writer.elapsed_s()
+        """One frame and its angle: (angle_deg|None, ok|None, frame, t_s).
+
+        Rendering or reading a frame and measuring it take a while; they run in a worker
+        thread while this one keeps sampling and checking safety."""
+        box: dict = {}
+
+        def work():
+            try:
+                frame = self.rig.camera.grab()
+                box["t_s"] = self.writer.elapsed_s()
+                box["frame"] = frame
+                if self.plan.angle and self.rig.angle_fn is not None:
+                    box["angle"] = self.rig.angle_fn(frame.image)
+            except BaseException as exc:  # handed to the main thread
+                box["error"] = exc
+
+        th = threading.Thread(target=work, name="frame", daemon=True)
+        th.start()
+        period = 1.0 / self.plan.sample_hz
+        while th.is_alive():
+            self.wait(period, until=lambda: not th.is_alive())
+        if "error" in box:
+            raise box["error"]
         angle, ok = None, None
-        if self.plan.angle and self.rig.angle_fn is not None:
-            ok, angle, info = self.rig.angle_fn(frame.image)
+        if "angle" in box:
+            ok, angle, info = box["angle"]
             if not ok:
                 self.event(
                     "WARNING", f"step {self.step.index}: angle not measured ({info.get('error')})"
                 )
-        return angle, ok, frame, t_s
+        return angle, ok, box["frame"], box["t_s"]
 
     def save_frame(self, frame, t_s) -> str:
         import cv2

@@ -62,7 +62,8 @@ def test_ramp_on_virtual_rig(rig, tmp_path):
     for _, row in st.iterrows():
         assert (res.path / row["frame"]).is_file()
         assert row["angle_ok"] == 1
-        assert row["angle_deg"] == pytest.approx(rig.pred.angle_at(row["calibrator_kPa"]), abs=2.0)
+        expected = rig.pred.angle_at(row["calibrator_kPa"])
+        assert row["angle_deg"] == pytest.approx(expected, abs=2.0), st.to_string()
     assert run.manifest["firmware"]["device"] == "softbend"
     assert run.manifest["rig"]["backend"] == "emulator"
     assert run.manifest["vented"] is True

@@ -35,7 +35,7 @@ class Design:
     m: int = 16  # cells around
     n: int = 8  # cells along
     T_mm: float = 2.2  # tube wall thickness (Table 2 value "2.2 mm"; see README)
-    b_mm: float = 1.6  # in-surface beam width (calibrated once; see README)
+    b_mm: float = 1.57  # in-surface beam width: calibrated once on 34 deg at 25 kPa (README)
     t_mm: float = 2.0  # radial beam thickness (Table 2 value "2.00 mm"; see README)
     g_mm: float = 2.0  # gap (NPR) / connecting bar (PPR)
     mu_MPa: float = ECOFLEX_0030_MU_MPA  # tube rubber shear modulus (Ecoflex 0030)

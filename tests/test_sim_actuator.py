@@ -70,15 +70,18 @@ def test_mesh_convergence_default_within_2_percent_of_twice_finer(prototype):
     assert prototype.points[2].angle_deg == pytest.approx(fine.points[-1].angle_deg, rel=0.02)
 
 
-@pytest.mark.slow
-def test_tube_node_choice_is_a_stated_modelling_choice(prototype):
+SMALL = Design(m=8, n=4)  # a coarse actuator, for the comparisons that need two meshes
+
+
+def test_tube_node_choice_is_a_stated_modelling_choice():
     """Triangles that also use the beam subdivision nodes let the rubber follow the beams
     between junctions: a different model, not a mesh refinement (notes: about 20 %)."""
-    alt = solve_path(Design(), [0, 15], nsub=2, tube_nodes="all")
-    assert alt.converged
-    assert alt.mesh["triangles"] > prototype.mesh["triangles"]
-    a, b = alt.points[-1].angle_deg, prototype.points[2].angle_deg
-    assert abs(a - b) / b > 0.02
+    base = solve_path(SMALL, [0, 10], nsub=2)
+    alt = solve_path(SMALL, [0, 10], nsub=2, tube_nodes="all")
+    assert base.converged and alt.converged
+    assert alt.mesh["triangles"] > base.mesh["triangles"]
+    a, b = alt.points[-1].angle_deg, base.points[-1].angle_deg
+    assert abs(a - b) / b > 0.05
 
 
 def test_blocking_force_grows_with_pressure():
@@ -88,11 +91,11 @@ def test_blocking_force_grows_with_pressure():
 
 
 def test_not_converged_is_an_answer_with_the_path_so_far():
-    soft = Design(E_MPa=0.2, b_mm=1.0, t_mm=1.0)  # the lattice barely holds the tube
-    res = solve_path(soft, [0, 2, 30])
+    soft = SMALL.replace(E_MPa=0.2, b_mm=1.0, t_mm=1.0)  # the lattice barely holds the tube
+    res = solve_path(soft, [0, 2, 8])
     assert not res.converged
-    assert res.reason and ("limit point" in res.reason or "no converged" in res.reason)
-    assert 2 <= res.last_converged_kPa < 30
+    assert res.reason and "limit point" in res.reason
+    assert 2 <= res.last_converged_kPa < 8
     assert [p.pressure_kPa for p in res.points] == [0, 2]
     assert res.to_dict()["converged"] is False
 

@@ -1,8 +1,9 @@
 """The numbers of the report, computed from a run's steps and samples.
 
 Definitions (also printed in the report):
-- measured pressure: the calibrator's reading at the step if the run has one, else the
-  valve monitor, else the setpoint (the report says which);
+- measured pressure: the calibrator's reading at the step if the run has one (the valve
+  monitor where a step lacks it), else the valve monitor, else (nothing measured in the
+  whole run) the setpoint; a step without a reading is left out;
 - the angle statistics use steps with angle_ok true and a finite angle;
 - max angle: the largest measured angle and the measured pressure of that step;
 - deg/mm: max angle / the design's tube length L_mm;
@@ -115,8 +116,10 @@ def pressure_source(run: Run) -> str:
 def measured_pressure(run: Run) -> pd.Series:
     src = pressure_source(run)
     p = run.steps[src].astype(float)
-    if src != "setpoint_kPa":  # a step without the chosen reading falls back to the next one
-        p = p.fillna(run.steps["valve_monitor_kPa"]).fillna(run.steps["setpoint_kPa"])
+    if src == "calibrator_kPa":  # a step without a calibrator reading: the valve monitor
+        p = p.fillna(run.steps["valve_monitor_kPa"])
+    # a step without any reading (e.g. a setpoint below the valve's minimum, dwell only)
+    # stays NaN: its setpoint is not what the chamber saw
     return p
 
 
@@ -156,6 +159,11 @@ def missing_parts(run: Run) -> list[str]:
         )
     if len(smp) == 0:
         missing.append("no time series (samples.csv empty or missing)")
+    unplaced = int((s["angle_ok"] & measured_pressure(run).isna()).sum()) if len(s) else 0
+    if unplaced:
+        missing.append(
+            f"{unplaced} step(s) with an angle but no pressure reading (left out of the statistics)"
+        )
     return missing
 
 
@@ -228,7 +236,9 @@ def force_steps(run: Run) -> pd.DataFrame:
     if len(s):
         return s[["pressure_kPa", "force_N", "direction", "cycle"]].reset_index(drop=True)
     smp = run.samples
-    p = smp["calibrator_kPa"].fillna(smp["valve_monitor_kPa"]).fillna(smp["setpoint_kPa"])
+    p = smp["calibrator_kPa"].fillna(smp["valve_monitor_kPa"])
+    if not p.notna().any():
+        p = smp["setpoint_kPa"]
     out = pd.DataFrame({"pressure_kPa": p, "force_N": smp["force_N"]})
     out["direction"] = "sample"
     out["cycle"] = np.nan

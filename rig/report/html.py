@@ -153,6 +153,8 @@ def cell_text(v, digits, unit) -> str:
         return "—"
     if digits is None or not is_num(v):
         return str(v)
+    if abs(v) < 0.5 * 10.0**-digits:
+        v = 0.0  # no "-0.000"
     return f"{v:.{digits}f} {unit}".strip()
 
 
@@ -182,6 +184,8 @@ def kv_table(d: dict, prefix: str = "") -> str:
         else:
             if isinstance(obj, list | dict):
                 text = json.dumps(obj)
+            elif isinstance(obj, float):
+                text = f"{obj:.6g}"
             else:
                 text = "—" if obj is None else str(obj)
             rows.append(f"<tr><th>{E(path)}</th><td>{E(text)}</td></tr>")

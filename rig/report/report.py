@@ -130,6 +130,8 @@ def _predictions(runs, sim, cache_dir, log):
             notes.append(f"simulator failed: {type(exc).__name__}: {exc}")
             continue
         note = None
+        if not run.design:
+            note = "the run records no design: the simulator ran the default (paper) design"
         if not pred.converged:
             last = max(pred.pressures_kPa) if pred.pressures_kPa else 0.0
             note = f"the simulator stopped at {last:g} kPa ({pred.reason or 'not converged'})"
@@ -199,8 +201,9 @@ def _run_section(run, row, figs, dev, missing, notes) -> str:
 
 
 DEFINITIONS = [
-    ("measured pressure", "the calibrator's reading at the step; the valve monitor if the run "
-     "has no calibrator; the setpoint if neither was logged"),
+    ("measured pressure", "the calibrator's reading at the step (the valve monitor where a "
+     "step lacks it); the valve monitor if the run has no calibrator; the setpoint only if "
+     "the run logged no pressure at all; a step without a reading is left out"),
     ("max bending angle", "largest angle of the steps whose angle is valid (angle_ok)"),
     ("angle per length", "max angle / tube length L of the design"),
     ("slope, R^2", "least-squares line through all valid steps, both branches, every cycle"),

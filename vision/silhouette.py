@@ -82,6 +82,13 @@ def _tube_region(gray: np.ndarray, config: AngleConfig):
     if gx0 == 0 or gy0 == 0 or gx0 + w >= gray.shape[1] or gy0 + h >= gray.shape[0]:
         return "actuator silhouette touches the image border"
     sub = (labels[y : y + h, x : x + w] == idx).astype(np.uint8)
+    # close notches that darker lattice beams leave along the outline
+    kc = int(max(3, round(0.05 * min(w, h)))) | 1
+    sub = cv2.copyMakeBorder(sub, kc, kc, kc, kc, cv2.BORDER_CONSTANT, value=0)
+    sub = cv2.morphologyEx(
+        sub, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kc, kc))
+    )
+    sub = sub[kc:-kc, kc:-kc]
     return sub, gx0, gy0
 
 
@@ -136,14 +143,18 @@ def _refine_end(gray, c, d, length):
     rows = np.arange(len(prof))
     m = len(offs)
 
-    def crossing(f):
-        level = a + f * contrast
+    a_med, c_med = float(np.median(a)), float(np.median(contrast))
+
+    def crossing(f, absolute=False):
+        # absolute: one level for all profiles, near the dark (cover) side, so the
+        # lattice and shading on the tube side hardly move it
+        level = np.full(len(prof), a_med + f * c_med) if absolute else a + f * contrast
         idx = np.clip(np.argmax(prof >= level[:, None], axis=1), 1, m - 1)
         v0, v1 = prof[rows, idx - 1], prof[rows, idx]
         fr = np.clip((level - v0) / np.maximum(v1 - v0, 1e-6), 0, 1)
         return offs_o[idx - 1] + fr * step
 
-    e50 = crossing(0.5)
+    e50 = crossing(0.25, absolute=True)
     width = crossing(0.75) - crossing(0.25)
     good &= np.abs(e50) < reach - 1.0
     if good.sum() < 8:
@@ -226,8 +237,9 @@ def measure_silhouette(gray: np.ndarray, config: AngleConfig) -> AngleResult:
         if rms > 1.0 or inl < 0.7:
             return _fail(method, f"tube end not straight (rms {rms:.2f} px)")
         ref = _refine_end(gray, c, d, ln)
-        if ref is not None:  # the contour fit measured better here; the profiles give blur
-            edge_widths.append(ref[3])
+        if ref is not None:
+            c, d, rms, wid = ref
+            edge_widths.append(wid)
         lines.append((c, d, rms))
     if edge_widths and max(edge_widths) > config.max_silhouette_edge_px:
         return _fail(

@@ -580,11 +580,20 @@ def render_frame(
         # tube: shaded bands across the visible half, then the lattice
         nb = 10
         zs = np.linspace(0, scene.length_mm, len(pts))
+        # the tube ends run a little way into the covers (as in a real cap), so that the
+        # covers' edges, not the perspective of the tube's end rings, bound it
+        t3_0, _ = _frame_axes(tan[0])
+        t3_1, _ = _frame_axes(tan[-1])
+        tuck = 0.5 * scene.cover_mm
+
+        def extend(e):
+            return np.concatenate([e[:1] - tuck * t3_0, e, e[-1:] + tuck * t3_1])
+
         for i in range(nb):
             pa = -math.pi + math.pi * i / nb
             pb = -math.pi + math.pi * (i + 1) / nb
-            ea = _surface(pts, tan, total, scene, np.full(len(zs), pa), zs)
-            eb = _surface(pts, tan, total, scene, np.full(len(zs), pb), zs)
+            ea = extend(_surface(pts, tan, total, scene, np.full(len(zs), pa), zs))
+            eb = extend(_surface(pts, tan, total, scene, np.full(len(zs), pb), zs))
             poly = proj(np.concatenate([ea, eb[::-1]]))
             shade = 0.86 + 0.14 * math.sin(math.pi * (i + 0.5) / nb)
             _fill(ideal, poly, int(scene.tube_grey * shade))

@@ -253,7 +253,10 @@ class Runner:
             time.sleep(max(0.0, min(period - (time.monotonic() - now), end - now)))
 
     def _window(self, seconds: float, idx: int) -> list[float]:
-        cut = time.monotonic() - seconds
+        """Values of column idx over the last `seconds` of samples."""
+        if not self._hist:
+            return []
+        cut = self._hist[-1][0] - seconds
         return [h[idx] for h in self._hist if h[0] >= cut and h[idx] is not None]
 
     # -- frames and angle ---------------------------------------------------------------------

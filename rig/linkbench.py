@@ -87,8 +87,9 @@ def _measure(link, args, kind: str) -> dict:
             time.sleep(delay)
     duration = time.monotonic() - t0
     stats = dict(link.stats)
-    st1 = link.status()
     link.set_stream_hz(0)
+    link.remove_telemetry_listener(frames.append)
+    st1 = link.status()  # after the stream stopped: every dropped slot is inside the window
     rx = stats["bytes_rx"] - base["bytes_rx"]
     tx = stats["bytes_tx"] - base["bytes_tx"]
     byte_rate = args.baud / 10.0  # 8N1: 10 bits per byte

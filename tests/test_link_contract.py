@@ -315,6 +315,28 @@ def test_telemetry_stream(link, backend):
     assert link.latest_telemetry is f
 
 
+def test_telemetry_beyond_the_line_rate_is_dropped_and_counted(link):
+    # 500 Hz x ~40 bytes is more than 115200 baud carries: the device skips slots whose
+    # line would not fit its TX ring, counts them, and the host sees the same gaps
+    frames = []
+    corrupt0 = link.stats["frames_corrupt"]
+    drop0 = link.status()["errors"]["telemetry_dropped"]
+    link.add_telemetry_listener(frames.append)
+    link.set_stream_hz(500)
+    time.sleep(0.5)
+    link.set_stream_hz(0)
+    link.remove_telemetry_listener(frames.append)
+    time.sleep(0.05)
+    dropped = link.status()["errors"]["telemetry_dropped"] - drop0
+    seqs = [f.seq for f in frames]
+    gaps = sum((b - a - 1) & 0xFFFF for a, b in zip(seqs, seqs[1:]))
+    info = f"dropped {dropped}, gaps {gaps}, frames {len(frames)}"
+    assert dropped > 0 and 0 < gaps <= dropped, info
+    # the rest were dropped after the last frame that made it, before STREAM 0 arrived
+    assert gaps >= 0.8 * dropped, info
+    assert link.stats["frames_corrupt"] == corrupt0
+
+
 def test_host_watchdog_vents_on_time(link, backend):
     """Vents no earlier than the timeout and within 100 ms after it (wall clock), and in
     MCU time strictly after it."""

@@ -331,7 +331,7 @@ def add_plan_arguments(p, kind: str) -> None:
 
 def plan_from_args(args, kind: str) -> Plan:
     plan = Plan.from_toml(args.plan, kind) if getattr(args, "plan", None) else Plan.defaults(kind)
-    if plan.kind != kind:
+    if plan.kind != kind and not (kind == "ramp" and plan.kind == "valve-calibration"):
         raise BadInput(f"plan file {args.plan} is a {plan.kind} plan, not a {kind} plan")
     keys = [
         "peak_kPa",

@@ -105,3 +105,10 @@ def test_cli_missing_rig_config_in_one_line(tmp_path):
     r = _cli("ramp", "--rig", str(tmp_path / "nope.toml"), "--out", str(tmp_path))
     assert r.returncode == 2 and "does not exist" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_valve_calibration_dry_run():
+    r = _cli("ramp", "--valve-calibration", "--dry-run", "--json")
+    doc = json.loads(r.stdout)
+    assert doc["plan"]["kind"] == "valve-calibration" and not doc["plan"]["outer_loop"]
+    assert doc["plan"]["write_calibration"] is True

@@ -15,6 +15,12 @@ def register(subparsers) -> None:
         "folder. Defaults: 0 -> 25 -> 0 kPa in 2.5 kPa steps, host limit 30 kPa.",
     )
     add_plan_arguments(p, "ramp")
+    p.add_argument(
+        "--valve-calibration",
+        action="store_true",
+        help="instead of a ramp: sweep the valve command open loop against the calibrator, "
+        "fit command and monitor (cz cs mz ms) and write them to the firmware's EEPROM",
+    )
     add_rig_arguments(p)
     p.set_defaults(func=run)
 
@@ -22,4 +28,4 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from rig.runner import cli_run
 
-    return cli_run(args, "ramp")
+    return cli_run(args, "valve-calibration" if args.valve_calibration else "ramp")

@@ -66,6 +66,7 @@ class HardwareRig:
             except ValueError as exc:
                 raise BadInput(f"rig config {self.path}: {exc}") from None
             self.calibrator = PressureCalibrator.open(cc["port"], profile)
+            wait_for_first_reading(self.calibrator, cc["port"])
         if "force" in c:
             fc = dict(c["force"])
             kind = fc.pop("type", "gsv8")
@@ -113,6 +114,28 @@ class HardwareRig:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def wait_for_first_reading(cal, port: str, timeout_s: float = 3.0) -> None:
+    """A calibrator must give a valid reading soon after it opens: else say why, in a line."""
+    import time
+
+    from rig.devices import DeviceError
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cal.latest() is not None:
+            return
+        time.sleep(0.05)
+    if cal.stats.lines_bad:
+        bad = cal.stats.last_bad[-1] if cal.stats.last_bad else b""
+        raise DeviceError(
+            f"the calibrator on {port} answers wrongly: {cal.stats.lines_bad} lines, none "
+            f"matches profile {cal.profile.name!r} (last {bad[:40]!r})"
+        )
+    raise DeviceError(
+        f"the calibrator on {port} sent nothing in {timeout_s:g} s (baud rate? poll command?)"
+    )
 
 
 def load_rig_config(path: str) -> dict:

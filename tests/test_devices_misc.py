@@ -126,3 +126,42 @@ def test_valve_over_the_link_follows_telemetry():
             assert v.describe()["firmware_limits"]["max_kPa"] == 30.0
     finally:
         backend.stop()
+
+
+def test_hardware_rig_calibrator_that_answers_wrongly(tmp_path):
+    """A rig config whose valve is the firmware emulator and whose calibrator port sends
+    lines no profile reads: opening the rig fails in one clear line, and vents."""
+    import threading
+    import time
+
+    from rig.devices.rig_config import make_rig
+    from rig.firmware_backend import start_backend
+
+    backend = start_backend("emulator")
+    master, slave = pty.openpty()
+    stop = threading.Event()
+
+    def chatter():
+        while not stop.is_set():
+            try:
+                os.write(master, b"HELLO WORLD\r\n")
+            except OSError:
+                return
+            time.sleep(0.05)
+
+    th = threading.Thread(target=chatter, daemon=True)
+    th.start()
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(
+        f'[valve]\nport = "{backend.port}"\n[calibrator]\nport = "{os.ttyname(slave)}"\n'
+    )
+    try:
+        rig = make_rig(str(cfg), "ramp")
+        with pytest.raises(DeviceError, match="answers wrongly") as exc:
+            rig.open()
+        assert "\n" not in str(exc.value)
+    finally:
+        stop.set()
+        backend.stop()
+        os.close(master)
+        os.close(slave)

@@ -32,6 +32,7 @@ from simulator.sweep import (
     FIG6_N,
     FIG6_PRESSURES_KPA,
     grid_params,
+    read_rows,
     real_solve,
     run_sweep,
 )
@@ -305,6 +306,7 @@ def reproduce(
         time_budget_s=time_budget_s,
     )
     results["fig6_missing"] = summary.designs_missing
+    results["fig6_trends"] = sweep_trends(read_rows(summary.csv_path), FIG6_PRESSURES_KPA)
     results["fig6"] = summary.optimum
     results["fig6_grid"] = {"n": ns, "E_MPa": Es, "designs": len(ns) * len(Es)}
     results["timings_s"]["fig6_sweep"] = summary.wall_s
@@ -357,6 +359,44 @@ def reproduce(
 
 
 # --------------------------------------------------------------------------- the document
+
+
+def _pct(k, n) -> str:
+    return f"{100 * k / n:.0f} % of {n}" if n else "-"
+
+
+def sweep_trends(rows: list[dict], pressures) -> list[dict]:
+    """Per pressure: in how many neighbouring (E, E+1) pairs the softer cell bends more,
+    and in how many (n, n+1) pairs the smaller n does (both designs reached)."""
+    out = []
+    for p in pressures:
+        ang = {}
+        for r in rows:
+            if abs(float(r["pressure_kPa"]) - p) < 1e-9 and r["converged"] == "true":
+                ang[(int(r["n"]), float(r["E_MPa"]))] = float(r["angle_deg"])
+        ns = sorted({k[0] for k in ang})
+        Es = sorted({k[1] for k in ang})
+        e_pairs = softer = n_pairs = longer = 0
+        for n in ns:
+            for a, b in zip(Es, Es[1:]):
+                if (n, a) in ang and (n, b) in ang:
+                    e_pairs += 1
+                    softer += ang[(n, a)] > ang[(n, b)]
+        for E in Es:
+            for a, b in zip(ns, ns[1:]):
+                if (a, E) in ang and (b, E) in ang:
+                    n_pairs += 1
+                    longer += ang[(a, E)] > ang[(b, E)]
+        out.append(
+            {
+                "pressure_kPa": p,
+                "E_pairs": e_pairs,
+                "softer_more": softer,
+                "n_pairs": n_pairs,
+                "longer_more": longer,
+            }
+        )
+    return out
 
 
 def _f(x, fmt=".1f", none="-"):
@@ -453,7 +493,29 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
                 )
         elif p and not m:
             disagreements.append(f"no design reached {e['pressure_kPa']:g} kPa")
+        if m and m["on_grid_edge"]:
+            disagreements.append(
+                f"at {e['pressure_kPa']:g} kPa the model's optimum lies on the edge of the "
+                f"grid (n = {m['n']}, E = {m['E_MPa']:g} MPa), the paper's inside it: the model "
+                "has no interior optimum there"
+            )
     w("")
+    trends = r.get("fig6_trends") or []
+    if trends:
+        w(
+            "Trends among the designs that reached each pressure (share of neighbouring "
+            "pairs in which the angle is larger for the softer cell, and for the smaller n, "
+            "i.e. the longer cell):"
+        )
+        w("")
+        w("| P (kPa) | softer E bends more | smaller n (larger l/w) bends more |")
+        w("| --- | --- | --- |")
+        for t in trends:
+            w(
+                f"| {t['pressure_kPa']:g} | {_pct(t['softer_more'], t['E_pairs'])} | "
+                f"{_pct(t['longer_more'], t['n_pairs'])} |"
+            )
+        w("")
     missing = f6.get("designs_missing") or []
     if missing:
         cells = ", ".join("({}, {:g})".format(m["n"], m["E_MPa"]) for m in missing[:20])

@@ -63,10 +63,19 @@ def _render(fig: MplFigure, name: str, title: str, caption: str) -> Figure:
     return Figure(name, title, caption, png.getvalue(), svg.getvalue())
 
 
-def _new(w=7.5, h=4.2, rows=1, cols=1, **kw):
-    fig = MplFigure(figsize=(w, h), layout="constrained")
-    fig.get_layout_engine().set(w_pad=PAD_IN, h_pad=PAD_IN)
+def _new(w=7.5, h=4.2, rows=1, cols=1, fixed=True, **kw):
+    """A figure; `fixed`: margins set by hand in inches (a third cheaper to draw than
+    constrained layout, and these figures all have the same furniture)."""
+    if not fixed:
+        fig = MplFigure(figsize=(w, h), layout="constrained")
+        fig.get_layout_engine().set(w_pad=PAD_IN, h_pad=PAD_IN)
+        return fig, fig.subplots(rows, cols, **kw)
+    fig = MplFigure(figsize=(w, h))
     axes = fig.subplots(rows, cols, **kw)
+    fig.subplots_adjust(
+        left=0.72 / w, right=1 - 0.12 / w, bottom=0.5 / h, top=1 - 0.32 / h,
+        hspace=0.5 / h * rows / 2, wspace=0.25,
+    )  # fmt: skip
     return fig, axes
 
 
@@ -397,7 +406,7 @@ def overlay(
     has_force = any(len(x[4]) for x in force_runs)
     has_angle = any(len(x[2]) for x in runs)
     ncols = int(has_angle) + int(has_force) or 1
-    fig, axes = _new(w=7.5, h=4.0 + 0.2 * len(runs), rows=1, cols=ncols)
+    fig, axes = _new(w=7.5, h=4.0 + 0.2 * len(runs), rows=1, cols=ncols, fixed=False)
     axes = list(np.atleast_1d(axes))
     ax = axes[0] if has_angle else None
     fax = axes[-1] if has_force else None

@@ -34,14 +34,14 @@ def _dot(a, b):
 
 
 def _cross(a, b):
-    return np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
+    shape = np.broadcast_shapes(a.shape, b.shape)
+    out = np.empty(shape, dtype=np.result_type(a, b))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 # ----------------------------------------------------------------------------- beams
@@ -211,19 +211,34 @@ def hinge_energy(x0, x1, x2, x3, p):
     return p["k"] * (th - p["theta0"]) ** 2
 
 
+def _atan(u):
+    """arctan that is exact under a complex step (first order in the imaginary part)."""
+    if np.iscomplexobj(u):
+        a = u.real
+        return np.arctan(a) + 1j * (u.imag / (1.0 + a * a))
+    return np.arctan(u)
+
+
 def hinge_grad(x0, x1, x2, x3, p):
     e = x1 - x0
-    L = np.sqrt(_dot(e, e))
-    nA = _cross(e, x2 - x0)
-    nB = _cross(x3 - x0, e)
-    uA = nA / _dot(nA, nA)[..., None]
-    uB = nB / _dot(nB, nB)[..., None]
-    ehat = e / L[..., None]
+    ee = _dot(e, e)
+    L = np.sqrt(ee)
+    d2, d3 = x2 - x0, x3 - x0
+    nA = _cross(e, d2)
+    nB = _cross(d3, e)
+    nA2, nB2 = _dot(nA, nA), _dot(nB, nB)
+    nn = np.sqrt(nA2 * nB2)
+    cos = _dot(nA, nB) / nn
+    sin = _dot(_cross(nA, nB), e) / (L * nn)
+    th = 2.0 * _atan(sin / (1.0 + cos))
+    uA = nA / nA2[..., None]
+    uB = nB / nB2[..., None]
+    # projections on the edge: (x2 - x1).e = d2.e - e.e, (x2 - x0).e = d2.e
+    pa, pb = _dot(d2, e) / L, _dot(d3, e) / L
     g2 = -L[..., None] * uA
     g3 = -L[..., None] * uB
-    g0 = -(_dot(x2 - x1, ehat)[..., None] * uA + _dot(x3 - x1, ehat)[..., None] * uB)
-    g1 = _dot(x2 - x0, ehat)[..., None] * uA + _dot(x3 - x0, ehat)[..., None] * uB
-    th = hinge_angle(x0, x1, x2, x3)
+    g0 = -((pa - L)[..., None] * uA + (pb - L)[..., None] * uB)
+    g1 = pa[..., None] * uA + pb[..., None] * uB
     f = (2.0 * p["k"] * (th - p["theta0"]))[..., None]
     return np.concatenate([f * g0, f * g1, f * g2, f * g3], axis=-1)
 

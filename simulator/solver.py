@@ -121,7 +121,10 @@ class Problem:
         self._pat_rows = uniq // self.nfull
         self._pat_cols = uniq % self.nfull
         self._nnz = len(uniq)
+        # keys are sorted row-major, so the CSR structure is known once and for all
+        self._pat_indptr = np.searchsorted(self._pat_rows, np.arange(self.nfull + 1))
         self.n_iterations = 0
+        self.n_factorizations = 0
 
     # ------------------------------------------------------------------ state
     def reference(self) -> State:
@@ -187,7 +190,7 @@ class Problem:
         if with_hessian:
             vals = np.concatenate([H.ravel() for H in out_H])
             data = np.bincount(self._pat_inv, weights=vals, minlength=self._nnz)
-            K = sp.csr_matrix((data, (self._pat_rows, self._pat_cols)), shape=(self.nfull,) * 2)
+            K = sp.csr_matrix((data, self._pat_cols, self._pat_indptr), shape=(self.nfull,) * 2)
         return gfull, K
 
     def _transform(self, s: State, gfull: np.ndarray):
@@ -271,10 +274,18 @@ class Problem:
 
     # ------------------------------------------------------------------ Newton
     def newton(self, s: State, load: float, maxit: int = 25, rtol: float = 1e-6):
-        """Returns (state, converged, iterations, message)."""
+        """Returns (state, converged, iterations, message).
+
+        Full Newton with an energy line search; near convergence (the residual below 1 %
+        of the load and contracting fast) the last factorisation is reused (a modified
+        Newton iteration, gradient only), and dropped again as soon as it contracts
+        poorly."""
         scale = None
+        lu = None
+        rn_prev = None
+        reuse_ok = True
         for it in range(1, maxit + 1):
-            g, K = self.assemble(s, load)
+            g, _ = self.assemble(s, load, with_hessian=False)
             if scale is None:
                 scale = 1e-3 + self._ext_norm
             rn = np.linalg.norm(g)
@@ -286,14 +297,27 @@ class Problem:
             if rn <= rtol * scale:
                 self.n_iterations += it - 1
                 return s, True, it - 1, "converged"
-            try:
-                lu = factorize(K)
-                d = -lu.solve(g)
-            except RuntimeError as exc:
-                return s, False, it, f"singular tangent ({exc})"
+            reuse = (
+                reuse_ok
+                and lu is not None
+                and rn_prev is not None
+                and rn < 0.25 * rn_prev
+                and rn < 1e-2 * scale
+            )
+            if not reuse:
+                g, K = self.assemble(s, load)
+                try:
+                    lu = factorize(K)
+                except RuntimeError as exc:
+                    return s, False, it, f"singular tangent ({exc})"
+                self.n_factorizations += 1
+            elif rn > 0.5 * rn_prev:
+                reuse_ok = False
+            d = -lu.solve(g)
             if not np.all(np.isfinite(d)):
                 return s, False, it, "singular tangent"
-            # limit the step: translations to R/4, spins to 0.5 rad
+            rn_prev = rn
+            # limit the step: translations to a quarter of the model size, spins to 0.5 rad
             dd = np.zeros(self.nfull)
             dd[self.free] = d
             dd = dd.reshape(-1, 6)
@@ -301,8 +325,8 @@ class Problem:
             big_r = np.max(np.abs(dd[:, 3:])) / 0.5
             alpha = 1.0 / max(1.0, big_t, big_r)
             slope = float(g @ d)
-            e0 = self.energy(s, load)
             if slope < 0 and rn > 1e-4 * scale:
+                e0 = self.energy(s, load)
                 for _ in range(8):
                     t = self.apply(s, d, alpha)
                     e1 = self.energy(t, load)

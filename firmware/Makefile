@@ -2,7 +2,8 @@
 #   make            build build/softbend.elf + .hex, print flash and RAM use
 #   make size       print flash and RAM use (and check the budgets)
 #   make test       host unit tests (gcc, same sources)
-#   make sim        build the simavr harness (sim/build/softbend-sim)
+#   make sim-build  build the simavr harness (sim/build/softbend-sim) and the ELF
+#   make sim        ... and run the firmware in it (prints the pty; Ctrl-C stops)
 #   make flash PORT=/dev/ttyUSB0 [UPLOAD_BAUD=115200|57600]   flash a Nano with avrdude
 MCU := atmega328p
 F_CPU := 16000000UL
@@ -31,7 +32,7 @@ SIM_CFLAGS := -O2 -Wall $(shell pkg-config --cflags simavr simavrparts 2>/dev/nu
 SIM_LIBS := $(shell pkg-config --libs simavr simavrparts 2>/dev/null || echo -lsimavr -lsimavrparts) \
             -lelf -lpthread -lutil
 
-.PHONY: all size test sim flash clean FORCE
+.PHONY: all size test sim sim-build flash clean FORCE
 
 all: $(BUILD)/softbend.hex size
 
@@ -68,7 +69,11 @@ $(BUILD)/test_host: test/test_host.c $(CORE) src/*.h | $(BUILD)
 test: $(BUILD)/test_host
 	./$(BUILD)/test_host
 
-sim: sim/build/softbend-sim $(BUILD)/softbend.elf
+sim-build: sim/build/softbend-sim $(BUILD)/softbend.elf
+
+# run the firmware in simavr paced to real time; prints "PTY /dev/pts/N" (Ctrl-C stops)
+sim: sim-build
+	./sim/build/softbend-sim $(BUILD)/softbend.elf
 
 sim/build/softbend-sim: sim/harness.c
 	@mkdir -p sim/build

@@ -39,7 +39,7 @@ def toolchain_missing() -> str | None:
 _SIMAVR_HEADERS = ("/usr/include/simavr/sim_avr.h", "/usr/local/include/simavr/sim_avr.h")
 
 
-def build(target: str = "sim", quiet: bool = True) -> subprocess.CompletedProcess:
+def build(target: str = "sim-build", quiet: bool = True) -> subprocess.CompletedProcess:
     """`make -C firmware TARGET` (incremental); raises RunFailed with make's last lines."""
     import fcntl
     import tempfile
@@ -62,7 +62,7 @@ class SimavrBackend:
 
     def __init__(self, elf: Path | str = ELF, speed: float = 1.0, build_first: bool = True):
         if build_first:
-            build("sim")
+            build("sim-build")
         self._lock = threading.Lock()
         self.proc = subprocess.Popen(
             [str(HARNESS), str(elf), "--speed", str(speed)],

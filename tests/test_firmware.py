@@ -202,7 +202,7 @@ def test_cli_sim_prints_a_port_that_answers():
     from rig.link import ValveLink
 
     make("all")
-    make("sim")
+    make("sim-build")
     proc = subprocess.Popen(
         [sys.executable, "-m", "rig", "firmware", "sim"],
         stdout=subprocess.PIPE,

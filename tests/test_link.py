@@ -238,7 +238,7 @@ def test_simavr_harness_killed_ends_the_session_within_a_second():
     from rig.firmware_backend import start_backend
 
     make("all")
-    make("sim")
+    make("sim-build")
     backend = start_backend("simavr")
     link = ValveLink(backend.port)
     link.arm()
@@ -263,7 +263,7 @@ def test_backend_interface_and_stopped_backend_raises(kind):
 
     if kind == "simavr":
         make("all")
-        make("sim")
+        make("sim-build")
     b = start_backend(kind)
     assert b.kind == kind and b.port.startswith("/dev/pts/")
     assert b.pwm_duty() == 0.0
@@ -336,7 +336,7 @@ def test_emulator_and_real_firmware_answer_alike():
     from rig.firmware_backend import start_backend
 
     make("all")
-    make("sim")
+    make("sim-build")
     replies = {}
     for kind in ("emulator", "simavr"):
         b = start_backend(kind)

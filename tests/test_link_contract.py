@@ -19,7 +19,7 @@ from rig.protocol import crc16_fast, encode_request, frame
 def backend(request):
     if request.param == "simavr":
         make("all")
-        make("sim")
+        make("sim-build")
     b = start_backend(request.param)
     yield b
     b.stop()

@@ -359,3 +359,23 @@ def test_sim_auto_with_the_real_simulator_and_its_cache(tmp_path):
 
 def make_design_dict(run: Path) -> dict:
     return json.loads((run / "manifest.json").read_text())["design"]
+
+
+def test_a_run_that_died_at_once_still_gets_a_report(tmp_path):
+    """Only a manifest saying "running", its host process gone (kill -9 right after start)."""
+    import socket
+
+    run = tmp_path / "r0"
+    run.mkdir()
+    manifest = {
+        "schema_version": 1, "run_id": "r0", "kind": "ramp", "status": "running",
+        "host": {"hostname": socket.gethostname(), "pid": 2**22 + 12345},
+    }  # fmt: skip
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    html = write_report([run], out=tmp_path / "r0.html", sim="none").read_text()
+    doc = json.loads((tmp_path / "r0_summary.json").read_text())
+    row = doc["runs"][0]
+    assert row["status"] == "aborted"  # read_run marks a dead "running" run aborted
+    assert row["n_steps"] == 0 and row["max_angle_deg"] is None
+    assert "no quasi-static steps" in " ".join(row["missing"])
+    assert 'class="banner"' in html and "ABORTED" in html

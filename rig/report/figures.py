@@ -63,6 +63,11 @@ def _render(fig: MplFigure, name: str, title: str, caption: str) -> Figure:
     return Figure(name, title, caption, png.getvalue(), svg.getvalue())
 
 
+def _legend(ax, **kw) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
+
+
 def _new(w=7.5, h=4.2, rows=1, cols=1, fixed=True, **kw):
     """A figure; `fixed`: margins set by hand in inches (a third cheaper to draw than
     constrained layout, and these figures all have the same furniture)."""
@@ -189,7 +194,7 @@ def angle_vs_pressure(
     ax.set_ylabel("bending angle (deg)")
     ax.set_title(f"Bending angle vs pressure - {run.run_id} ({row['design']})")
     ax.set_xlim(left=min(0, ax.get_xlim()[0]))
-    ax.legend(loc="upper left", fontsize=7.5)
+    _legend(ax, loc="upper left", fontsize=7.5)
     caption = (
         "Measured bending angle of every step (triangles: up branch, down branch), the mean "
         "over cycles per setpoint with its spread (+/-1 standard deviation), the linear fit, "
@@ -218,7 +223,7 @@ def deviation(dev: pd.DataFrame, name: str) -> Figure:
     step = max(1, len(x) // 25)
     ax2.set_xticks(x[::step], labels[::step])
     ax2.set_xlabel("step (in run order)")
-    ax2.legend(loc="best")
+    _legend(ax2, loc="best")
     caption = (
         "Measured minus predicted angle at each step's measured pressure, in degrees and in % "
         "of the prediction (where the prediction is at least 1 deg); the green band is the "
@@ -263,12 +268,11 @@ def pressure_tracking(run: Run, name: str) -> Figure:
         )
     ax1.set_ylabel("pressure (kPa)")
     ax1.set_title(f"Pressure tracking - {run.run_id}")
-    ax1.legend(loc="upper right")
+    _legend(ax1, loc="upper right")
     ax2.axhline(0, color="k", lw=0.6)
     ax2.set_ylabel("error (kPa)")
     ax2.set_xlabel("time (s)")
-    if ax2.get_legend_handles_labels()[0]:
-        ax2.legend(loc="upper right")
+    _legend(ax2, loc="upper right")
     caption = (
         "Setpoint, the valve's own monitor output and the calibrator's reading over the run, "
         "and their differences from the setpoint (the ITV2050 is +/-9 kPa, 1 % F.S.)."
@@ -314,7 +318,7 @@ def force_vs_pressure(
     ax.set_xlabel(pressure_label(row["pressure_source"]))
     ax.set_ylabel("blocking force (N)")
     ax.set_title(f"Blocking force vs pressure - {run.run_id}")
-    ax.legend(loc="upper left")
+    _legend(ax, loc="upper left")
     caption = "Tip force with the tip held where it starts, against the measured pressure."
     return _render(fig, name, "Blocking force vs pressure", caption)
 

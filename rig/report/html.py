@@ -211,6 +211,8 @@ def summary_table(rows: list[dict]) -> str:
                 v = 100.0 * v
             if key == "pressure_source":
                 v = SOURCE_TEXT.get(v, v)
+            if key == "sim_source" and not v:
+                v = "none"
             cls = ["num"] if digits is not None else []
             if key == "max_abs_dev_pct" and is_num(v):
                 cls.append("good" if v <= BAND_PCT else "over")

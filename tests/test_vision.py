@@ -374,3 +374,13 @@ def test_small_markers_in_a_large_frame_are_measured():
     r = measure_angle(img, AngleConfig(marker_mm=7.0))
     assert r.ok, r.error
     assert r.signed_angle_deg == pytest.approx(truth.signed_angle_deg, abs=0.2)
+
+
+def test_silhouette_base_side_for_a_rolled_camera():
+    cam = CameraModel(roll_deg=90.0, width=1280, height=720, px_per_mm=4.0)
+    img, truth = render_frame(40.0, camera=cam, seed=3, noise=2)
+    r = measure_angle(img, AngleConfig(method="silhouette", base_side="left"))
+    assert r.ok, r.error
+    assert r.signed_angle_deg == pytest.approx(truth.signed_angle_deg, abs=0.5)
+    a = measure_angle(img)  # the markers do not care about the roll
+    assert a.ok and a.signed_angle_deg == pytest.approx(truth.signed_angle_deg, abs=0.1)

@@ -82,12 +82,15 @@ class AngleConfig:
     silhouette_threshold: float | None = None  # grey level; None: Otsu
     min_end_px: float = 20.0
     tube_radius_mm: float = 15.0  # silhouette: the tube's width gives px/mm
+    base_side: str = "bottom"  # silhouette: image side of the fixed base (bottom|top|left|right)
     max_silhouette_edge_px: float = 6.0
     fallback: str | None = None  # "silhouette": try it when aruco gives no result
 
     def __post_init__(self):
         if self.method not in ("aruco", "silhouette"):
             raise ValueError(f"unknown method {self.method!r} (aruco or silhouette)")
+        if self.base_side not in ("bottom", "top", "left", "right"):
+            raise ValueError(f"unknown base side {self.base_side!r}")
         if self.fallback not in (None, "silhouette"):
             raise ValueError(f"unknown fallback {self.fallback!r} (silhouette or None)")
         if isinstance(self.camera, dict):

@@ -250,8 +250,9 @@ def measure_silhouette(gray: np.ndarray, config: AngleConfig) -> AngleResult:
     # interior reference: midpoint of the two sides' middles
     mids = [cont[s[len(s) // 2]] for s in sides]
     interior = (mids[0] + mids[1]) / 2
-    # which end is the base: the lower one in the image
-    bi = 0 if lines[0][0][1] > lines[1][0][1] else 1
+    # which end is the base: the one nearest the image side the base is mounted on
+    side = {"bottom": (0, 1), "top": (0, -1), "left": (-1, 0), "right": (1, 0)}[config.base_side]
+    bi = 0 if lines[0][0] @ np.array(side) > lines[1][0] @ np.array(side) else 1
     base, tip = lines[bi], lines[1 - bi]
 
     def axis(line, inward):

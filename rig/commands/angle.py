@@ -36,6 +36,12 @@ def register(subparsers) -> None:
         choices=["silhouette"],
         help="when the markers give no result (e.g. a blurred tip marker), try the silhouette",
     )
+    p.add_argument(
+        "--base-side",
+        choices=["bottom", "top", "left", "right"],
+        default="bottom",
+        help="silhouette: image side where the fixed base is (default bottom)",
+    )
     p.add_argument("--background", metavar="FRAME", help="silhouette: an empty background frame")
     p.add_argument("--overlay", metavar="DIR", help="write each frame with the result drawn")
     p.add_argument("--csv", metavar="FILE", help="write one row per frame")
@@ -89,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         camera=camera,
         background=background,
         fallback=args.fallback,
+        base_side=args.base_side,
     )
     if args.zero:
         try:

@@ -70,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.dictionary not in ARUCO_DICTS:
         raise BadInput(f"unknown ArUco dictionary {args.dictionary!r}")
+    if args.base_id == args.tip_id or min(args.base_id, args.tip_id) < 0:
+        raise BadInput("--base-id and --tip-id must be two different ids >= 0")
     try:
         expand_inputs(args.inputs)
     except ValueError as exc:

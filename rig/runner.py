@@ -425,6 +425,7 @@ class Runner:
             )
         status, reason, interrupted = "complete", None, False
         try:
+            self.wait_for_devices()
             rig.valve.arm()
             self._armed = True
             self.event("INFO", f"armed; {len(steps)} steps; host limit {plan.limit_kPa:g} kPa")
@@ -452,6 +453,26 @@ class Runner:
         if interrupted:
             raise KeyboardInterrupt
         return RunResult(w.path, status, reason, self.rows, self.summary())
+
+    def wait_for_devices(self, timeout_s: float = 3.0) -> None:
+        """Before arming: every streaming device has sent its first reading."""
+        devices = [("valve link", self.rig.valve)]
+        devices += [
+            (n, d)
+            for n, d in (("calibrator", self.rig.calibrator), ("force sensor", self.rig.force))
+            if d is not None
+        ]
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = [n for n, d in devices if d.latest() is None]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise Abort(
+                    f"device silent: no reading from the {', '.join(missing)} "
+                    f"within {timeout_s:g} s of the start"
+                )
+            time.sleep(0.02)
 
     def shutdown(self, status: str, reason: str | None) -> None:
         """Vent, log the venting for a moment, disarm, write the manifest."""

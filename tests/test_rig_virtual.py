@@ -151,7 +151,7 @@ def test_injected_fault_ends_run_vented_with_reason(fault, reason, tmp_path):
         res = run_plan(rig, plan, tmp_path, progress=False, on_step=on_step)
         run = read_run(res.path)
         assert res.status == "aborted"
-        assert run.status == "aborted" and reason in run.reason
+        assert run.status == "aborted" and reason in run.reason, run.reason
         assert run.manifest["ended_utc"]
         if fault == "garbage":
             assert run.manifest["summary"]["calibrator_lines_bad"] > 5

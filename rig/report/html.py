@@ -49,6 +49,8 @@ tr.warning td { background: #fff4e0; }
 .missing { border-left: 5px solid #e6a100; background: #fff8e1; padding: 6px 12px;
            margin: 10px 0; }
 .missing ul { margin: 4px 0; }
+ul.findings { background: #f1f6fd; border-left: 5px solid #0b57d0; margin: 10px 0;
+              padding: 6px 12px 6px 30px; }
 .badge { display: inline-block; padding: 1px 8px; border-radius: 10px; font-size: 12px;
          vertical-align: middle; margin-left: 6px; color: #fff; }
 .badge.complete { background: var(--ok); } .badge.aborted { background: var(--bad); }
@@ -65,7 +67,7 @@ figure img { width: 100%; height: auto; border: 1px solid #eee; }
   section.run { break-before: page; }
   figure, table.summary, .banner, .missing, tr { break-inside: avoid; }
   h2, h3 { break-after: avoid; }
-  .banner, .missing, th, td.paper, tr.problem td, .badge {
+  .banner, .missing, ul.findings, th, td.paper, tr.problem td, .badge {
     -webkit-print-color-adjust: exact; print-color-adjust: exact; }
   .grid2 { grid-template-columns: 1fr 1fr; }
 }

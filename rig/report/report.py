@@ -162,6 +162,46 @@ def _banner(run: Run) -> str:
     )
 
 
+def _ok(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def findings(row: dict) -> list[str]:
+    """The run in a few sentences, for the reader deciding the next design."""
+    out = []
+    if _ok(row.get("max_angle_deg")):
+        text = (
+            f"Max bending {row['max_angle_deg']:.1f} deg at {row['max_angle_pressure_kPa']:.1f} "
+            f"kPa ({row['angle_per_length_deg_per_mm']:.3f} deg/mm)"
+        )
+        if row.get("paper_prototype"):
+            text += "; the paper's prototype: 34 deg at 25 kPa (0.43 deg/mm)"
+        out.append(text + ".")
+    if _ok(row.get("slope_deg_per_kPa")) and _ok(row.get("r2")):
+        out.append(
+            f"Linear in pressure: {row['slope_deg_per_kPa']:.3f} deg/kPa, R^2 = {row['r2']:.4f}."
+        )
+    if _ok(row.get("hysteresis_deg")):
+        out.append(
+            f"Hysteresis {row['hysteresis_deg']:.2f} deg ({row['hysteresis_pct']:.1f} % of the "
+            f"max angle) at {row['hysteresis_setpoint_kPa']:g} kPa."
+        )
+    if _ok(row.get("max_abs_dev_pct")):
+        within = row["within_band_fraction"] * 100
+        verdict = "within" if row["max_abs_dev_pct"] <= A.BAND_PCT else "not within"
+        out.append(
+            f"Against the simulator: mean |deviation| {row['mean_abs_dev_pct']:.1f} %, max "
+            f"{row['max_abs_dev_pct']:.1f} % ({within:.0f} % of {row['n_compared']} steps within "
+            f"+/-{A.BAND_PCT:g} %): {verdict} the paper's 10 % agreement."
+        )
+    if _ok(row.get("max_force_N")) and row.get("kind") == "block":
+        out.append(
+            f"Blocking force up to {row['max_force_N']:.2f} N at "
+            f"{row['max_force_pressure_kPa']:.1f} kPa (paper, 70A: 1.3 N at 25 kPa)."
+        )
+    return out
+
+
 def _run_section(run, row, figs, dev, missing, notes) -> str:
     m = run.manifest
     parts = [
@@ -180,6 +220,9 @@ def _run_section(run, row, figs, dev, missing, notes) -> str:
         )
     if notes:
         parts.append('<p class="note">While reading: ' + "; ".join(E(n) for n in notes) + "</p>")
+    found = findings(row)
+    if found:
+        parts.append('<ul class="findings">' + "".join(f"<li>{E(x)}</li>" for x in found) + "</ul>")
     for key in ("angle", "deviation", "tracking", "force", "frames"):
         if key in figs:
             parts.append(H.figure_html(figs[key], f"{_slug(run.run_id)}-{key}"))

@@ -163,6 +163,10 @@ def test_report_shows_paper_numbers_overlay_and_metadata(three):
     assert "no frames" in section  # said where it is missing
     assert "SMC ITV2050" in html and "firmware_version" in html and "c37547d" in html
     assert "offset_kPa" in html  # calibration
+    # findings in words: 70A within the band at most steps, 90A (simulated as 70A) not
+    assert html.count('<ul class="findings">') == 3
+    s90 = html[html.index('id="run-ramp-90A"') :]
+    assert "not within the paper&#x27;s 10 % agreement" in s90
     # a sim file of the 70A design is flagged when used for the 80A and 90A runs
     summary = json.loads((three["html"].parent / "report_summary.json").read_text())
     notes = {r["run_id"]: " ".join(r["missing"]) for r in summary["runs"]}

@@ -196,3 +196,14 @@ def test_flat_patch_poisson_ratio_of_each_cell(kind):
     ref = gibson_ashby_poisson(kind, d.w_mm, d.l_mm, d.g_mm)
     assert (nu < 0) if kind == "N" else (nu > 0)
     assert nu == pytest.approx(ref, rel=0.2)
+
+
+def test_a_failed_solve_is_told_apart_from_a_limit_point():
+    nel, L = 10, 100.0
+    m = cantilever_model(nel, L)
+    f = np.zeros(6 * len(m.X))
+    f[6 * nel + 1] = m.EIz[0] / L**2
+    pb = Problem(m, f_dead=f, pressure_per_load=0.0)
+    run = continuation(pb, [1.0, 2.0], maxit=1)  # Newton cannot converge in one iteration
+    assert not run.converged and run.states == []
+    assert "not a limit point" in run.reason and "limit point near" not in run.reason

@@ -126,3 +126,22 @@ def test_a_device_that_answers_wrongly_is_one_clear_line():
         check_profile_lines(GEN, [b"HELLO\r\n", b"\x00\x01"])
     assert "\n" not in str(exc.value)
     check_profile_lines(GEN, [b"junk\n", b"1.0 kPa\n"])
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=40))
+def test_parse_random_bytes_is_a_number_only_if_the_line_says_it(line):
+    value = GEN.parse(line)
+    if value is not None:
+        text = line.decode("ascii").strip()
+        number = text.split()[0] if " " in text else text.rstrip("kMPahbrsi")
+        assert (
+            float(number) * 1.0 == pytest.approx(value)
+            or "Pa" in text
+            or "bar" in text
+            or "psi" in text
+        )

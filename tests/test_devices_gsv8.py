@@ -195,3 +195,23 @@ def test_sim_twin_streams_and_answers():
     with pytest.raises(DeviceError, match="wrong parameter"):
         s.request(g.CMD_SET_RATE, struct.pack(">f", 1e6))
     s.close()
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=200), st.integers(min_value=1, max_value=7))
+def test_parser_never_crashes_and_hands_out_only_well_formed_frames(noise, chunk):
+    p = g.FrameParser()
+    data = noise + DEV_VALUES_INT24 + bytes(70)
+    frames = []
+    for i in range(0, len(data), chunk):
+        frames += p.feed(data[i : i + chunk])
+    for f in frames:
+        assert f.kind in (g.TYPE_VALUES, g.TYPE_COMMAND)
+        if f.kind == g.TYPE_VALUES:
+            g.decode_values(f.payload)
+    if g.START not in noise:  # noise without a start byte can never hide a good frame
+        assert frames[-1].payload == DEV_VALUES_INT24[2:-1]

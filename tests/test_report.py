@@ -376,7 +376,11 @@ def test_a_run_that_died_at_once_still_gets_a_report(tmp_path):
         "host": {"hostname": socket.gethostname(), "pid": 2**22 + 12345},
     }  # fmt: skip
     (run / "manifest.json").write_text(json.dumps(manifest))
+    import matplotlib
+
+    rc_before = dict(matplotlib.rcParams)
     html = write_report([run], out=tmp_path / "r0.html", sim="none").read_text()
+    assert dict(matplotlib.rcParams) == rc_before  # the report leaves global style alone
     doc = json.loads((tmp_path / "r0_summary.json").read_text())
     row = doc["runs"][0]
     assert row["status"] == "aborted"  # read_run marks a dead "running" run aborted

@@ -1,4 +1,4 @@
-"""The report's figures, drawn with matplotlib's object API (Agg, no pyplot state).
+"""The report's figures, drawn with matplotlib's object API (no pyplot, no backend switch).
 
 Each function returns a `Figure` record holding the PNG bytes and the SVG text; the report
 embeds the SVG (vector, prints sharply) and writes both files beside the HTML.
@@ -11,29 +11,26 @@ import math
 from dataclasses import dataclass
 
 import matplotlib
+import matplotlib.lines
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure as MplFigure
 
-matplotlib.use("Agg")
+from rig.report.analysis import BAND_PCT, PAPER, Prediction
+from rig.report.load import Run
 
-import matplotlib.lines  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from matplotlib.figure import Figure as MplFigure  # noqa: E402
-
-from rig.report.analysis import BAND_PCT, PAPER, Prediction  # noqa: E402
-from rig.report.load import Run  # noqa: E402
-
-matplotlib.rcParams.update(
-    {
-        "svg.fonttype": "path",  # no font files needed to display the SVG
-        "svg.hashsalt": "softbend",  # reproducible SVG ids
-        "font.size": 9,
-        "axes.titlesize": 10,
-        "axes.grid": True,
-        "grid.alpha": 0.3,
-        "legend.fontsize": 8,
-        "legend.framealpha": 0.85,
-    }
-)
+# applied with matplotlib.rc_context() around the drawing, never globally: the report must
+# not change the look of anybody else's figures in the same process
+RC = {
+    "svg.fonttype": "path",  # no font files needed to display the SVG
+    "svg.hashsalt": "softbend",  # reproducible SVG ids
+    "font.size": 9,
+    "axes.titlesize": 10,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "legend.fontsize": 8,
+    "legend.framealpha": 0.85,
+}
 
 UP, DOWN = "#1f77b4", "#d62728"
 SIM = "#222222"

@@ -288,6 +288,15 @@ def write_report(run_dirs, out=None, sim="auto", *, cache_dir=None, log=None) ->
 
     preds, sim_notes, runner = _predictions(runs, sim, cache_dir, log)
 
+    import matplotlib
+
+    with matplotlib.rc_context(F.RC):
+        rows, sections, all_figs, overlay_fig = _draw_runs(runs, preds, sim_notes, log)
+    _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, sim, runner)
+    return out
+
+
+def _draw_runs(runs, preds, sim_notes, log):
     rows, sections, overlay_in, all_figs = [], [], [], []
     for run, pred, sim_note in zip(runs, preds, sim_notes):
         log(f"report: {run.run_id}")
@@ -337,12 +346,18 @@ def write_report(run_dirs, out=None, sim="auto", *, cache_dir=None, log=None) ->
     if len(runs) > 1:
         overlay_fig = F.overlay(overlay_in, "overlay")
         all_figs.insert(0, overlay_fig)
+    return rows, sections, all_figs, overlay_fig
 
+
+def _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, sim, runner):
     figure_files = []
     for fig in all_figs:
         (fig_dir / f"{fig.name}.png").write_bytes(fig.png)
         (fig_dir / f"{fig.name}.svg").write_text(fig.svg, encoding="utf-8")
         figure_files += [str(fig_dir / f"{fig.name}.png"), str(fig_dir / f"{fig.name}.svg")]
+    for old in [*fig_dir.glob("*.png"), *fig_dir.glob("*.svg")]:
+        if str(old) not in figure_files:  # left by an earlier report of other runs
+            old.unlink()
 
     from rig import __version__
 
@@ -407,7 +422,6 @@ def write_report(run_dirs, out=None, sim="auto", *, cache_dir=None, log=None) ->
     }
     json_path = out.parent / f"{out.stem}_summary.json"
     json_path.write_text(json.dumps(_clean(doc), indent=2), encoding="utf-8")
-    return out
 
 
 def summary_path(html_path: Path) -> Path:

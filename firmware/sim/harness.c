@@ -18,6 +18,7 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
+#include <sched.h>
 #include <sys/prctl.h>
 #include <sys/resource.h>
 #include <stdio.h>
@@ -181,19 +182,32 @@ int main(int argc, char **argv)
     avr->log = 0;
     avr->sleep = sleep_noop; /* the default sleeps in real time per sleep; we pace here */
 
-    uart_pty_init(avr, &pty);
-    uart_pty_connect(&pty, '0');
-    apply_analog();
-    printf("PTY %s\n", pty.port[0].slavename);
-    fflush(stdout);
-    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
-
     /* pacing wants short, punctual sleeps: no timer slack, and a small priority boost
      * where allowed (ignored otherwise) */
     prctl(PR_SET_TIMERSLACK, 1UL, 0, 0, 0);
     if (setpriority(PRIO_PROCESS, 0, -5) != 0) {
         /* not permitted: fine */
     }
+    /* Real-time round-robin at the lowest RT priority, where permitted (SOFTBEND_SIM_NO_RT=1
+     * opts out): the harness needs ~10-30 % of a core but needs it on time, and wakes from
+     * its pacing sleeps without waiting behind a loaded machine's other work. The kernel's
+     * RT throttling still bounds it. */
+    int rt = 0;
+    if (!getenv("SOFTBEND_SIM_NO_RT")) {
+        struct sched_param sp = {.sched_priority = 2};
+        rt = sched_setscheduler(0, SCHED_RR, &sp) == 0;
+    }
+    uart_pty_init(avr, &pty); /* its thread (mostly asleep in select) keeps priority 2 */
+    if (rt) {
+        struct sched_param sp = {.sched_priority = 1}; /* the simulation itself: below it */
+        sched_setscheduler(0, SCHED_RR, &sp);
+    }
+    uart_pty_connect(&pty, '0');
+    apply_analog();
+    printf("PTY %s\n", pty.port[0].slavename);
+    fflush(stdout);
+    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
+
     t0 = wall_now();
     avr_cycle_count_t next_ctl = 0;
     for (;;) {
@@ -227,6 +241,8 @@ int main(int argc, char **argv)
                 break;
         }
     }
-    uart_pty_stop(&pty);
-    return 0;
+    /* no uart_pty_stop(): it stops its thread with SIGINT, which a shell's background job
+     * ignores, and would then wait forever; exiting closes the pty all the same */
+    fflush(stdout);
+    _exit(0);
 }

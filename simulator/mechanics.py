@@ -105,21 +105,23 @@ _SPIN = np.array(
 def beam_hessian(x1, x2, A1, A2, p):
     """(energy, gradient (ne, 12), Hessian (ne, 12, 12)) at the current state.
 
-    All 12 complex-step directions are evaluated in one batched call."""
+    The gradient depends on x1, x2 only through x2 - x1, so the x1 columns are minus the
+    x2 columns: 9 complex-step directions (x2, w1, w2), evaluated in one batched call."""
     ne = len(x1)
     g0 = beam_grad(x1, x2, A1, A2, p)
-    X1 = np.broadcast_to(x1, (12, ne, 3)).astype(complex)
-    X2 = np.broadcast_to(x2, (12, ne, 3)).astype(complex)
-    B1 = np.broadcast_to(A1, (12, ne, 3, 3)).astype(complex)
-    B2 = np.broadcast_to(A2, (12, ne, 3, 3)).astype(complex)
+    X1 = np.broadcast_to(x1, (9, ne, 3)).astype(complex)
+    X2 = np.broadcast_to(x2, (9, ne, 3)).astype(complex)
+    B1 = np.broadcast_to(A1, (9, ne, 3, 3)).astype(complex)
+    B2 = np.broadcast_to(A2, (9, ne, 3, 3)).astype(complex)
     ih = 1j * H_CS
     for b in range(3):
-        X1[b, :, b] += ih
-        X2[3 + b, :, b] += ih
-        B1[6 + b] += ih * (_SPIN[b] @ A1)
-        B2[9 + b] += ih * (_SPIN[b] @ A2)
-    G = beam_grad(X1, X2, B1, B2, p).imag / H_CS  # (12, ne, 12): G[j, e, i] = d g_i / d q_j
-    H = np.transpose(G, (1, 2, 0))
+        X2[b, :, b] += ih
+        B1[3 + b] += ih * (_SPIN[b] @ A1)
+        B2[6 + b] += ih * (_SPIN[b] @ A2)
+    G = beam_grad(X1, X2, B1, B2, p).imag / H_CS  # (9, ne, 12): G[j, e, i] = d g_i / d q_j
+    H = np.empty((ne, 12, 12))
+    H[:, :, 3:] = np.transpose(G, (1, 2, 0))
+    H[:, :, :3] = -H[:, :, 3:6]
     H = 0.5 * (H + np.swapaxes(H, 1, 2))
     return beam_energy(x1, x2, A1, A2, p), g0, H
 
@@ -252,19 +254,24 @@ def volume_grad(x1, x2, x3, p):
     return np.concatenate([_cross(x2, x3), _cross(x3, x1), _cross(x1, x2)], axis=-1) / 6.0
 
 
-def point_hessian(grad_fn, xs, p):
+def point_hessian(grad_fn, xs, p, translation_invariant: bool = False):
     """Complex-step Hessian of a position-only family: xs is a list of (ne, 3) arrays.
 
-    All 3 nn directions are evaluated in one batched call."""
+    The directions are evaluated in one batched call. For a translation-invariant energy
+    the last node's columns are minus the sum of the others' (3 directions fewer)."""
     nn = len(xs)
     ne = len(xs[0])
     nd = 3 * nn
-    Y = [np.broadcast_to(x, (nd, ne, 3)).astype(complex) for x in xs]
-    for j in range(nd):
+    nc = nd - 3 if translation_invariant else nd
+    Y = [np.broadcast_to(x, (nc, ne, 3)).astype(complex) for x in xs]
+    for j in range(nc):
         a, b = divmod(j, 3)
         Y[a][j, :, b] += 1j * H_CS
-    G = grad_fn(*Y, p).imag / H_CS  # (nd, ne, nd)
-    H = np.transpose(G, (1, 2, 0))
+    G = grad_fn(*Y, p).imag / H_CS  # (nc, ne, nd)
+    H = np.empty((ne, nd, nd))
+    H[:, :, :nc] = np.transpose(G, (1, 2, 0))
+    if translation_invariant:
+        H[:, :, nc:] = -H[:, :, :nc].reshape(ne, nd, nn - 1, 3).sum(axis=2)
     return 0.5 * (H + np.swapaxes(H, 1, 2))
 
 

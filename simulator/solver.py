@@ -168,10 +168,10 @@ class Problem:
             g, H = mech.beam_grad(*bs, self.beam_p), None
         out_g.append(g)
         out_H.append(H)
-        for fam, grad_fn, p, scale in (
-            (m.tris, mech.membrane_grad, self.mem_p, 1.0),
-            (m.hinges, mech.hinge_grad, self.hinge_p, 1.0),
-            (m.vol_tris, mech.volume_grad, None, -P),
+        for fam, grad_fn, p, scale, inv in (
+            (m.tris, mech.membrane_grad, self.mem_p, 1.0, True),
+            (m.hinges, mech.hinge_grad, self.hinge_p, 1.0, True),
+            (m.vol_tris, mech.volume_grad, None, -P, False),
         ):
             xs = self._pts(s, fam)
             if scale == 0.0 or len(fam) == 0:
@@ -179,7 +179,7 @@ class Problem:
                 out_H.append(np.zeros((len(fam), 3 * fam.shape[1], 3 * fam.shape[1])))
                 continue
             out_g.append(scale * grad_fn(*xs, p))
-            out_H.append(scale * mech.point_hessian(grad_fn, xs, p) if with_hessian else None)
+            out_H.append(scale * mech.point_hessian(grad_fn, xs, p, inv) if with_hessian else None)
         gfull = np.zeros(self.nfull)
         self._ext_norm = np.linalg.norm(out_g[3]) * 3.0 + abs(load) * np.linalg.norm(self.f_dead)
         for ix, g in zip(self.fam_idx, out_g):

@@ -242,6 +242,19 @@ def test_simulate_documents_are_read_wherever_the_points_are(tmp_path):
     f = tmp_path / "s.json"
     f.write_text(json.dumps([doc]))
     assert load_sim_file(f).source == "file s.json"
+    # a list of documents for several designs: each run gets its own design's prediction
+    from rig.report.report import _predictions
+
+    docs = [sim_doc(s, slope=k) for s, k in (("70A", 1.0), ("90A", 0.5))]
+    docs.insert(1, {"design": {}, "points": []})  # a failed design: skipped
+    f.write_text(json.dumps(docs))
+    runs = [make_run(tmp_path, s, shore=s, cycles=1, setpoints=(0, 5), frames=False) for s in
+            ("90A", "80A", "70A")]  # fmt: skip
+    from rig.report.load import load_run
+
+    preds, notes, _ = _predictions([load_run(r) for r in runs], f, None, None)
+    assert [p.angle_at([10])[0] for p in preds] == pytest.approx([5.2, 10.2, 10.2])
+    assert notes[0] is None and notes[2] is None and "another design" in notes[1]
 
 
 class FakeResult:

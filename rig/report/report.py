@@ -15,7 +15,7 @@ from rig.report import analysis as A
 from rig.report import figures as F
 from rig.report import html as H
 from rig.report.load import Run, load_run
-from rig.report.sim import SimRunner, load_sim_file
+from rig.report.sim import SimRunner, load_sim_files
 
 E = H.E
 
@@ -99,8 +99,13 @@ def _predictions(runs, sim, cache_dir, log):
     if sim is None or str(sim) == "none":
         return [None] * len(runs), ["not requested (--sim none)"] * len(runs), None
     if str(sim) != "auto":
-        pred = load_sim_file(sim)
+        candidates = load_sim_files(sim)
         for run in runs:
+            # the prediction for this run's design, if the file has it; else the first one
+            match = [
+                c for c in candidates if c.design and not _designs_differ(run.design, c.design)
+            ]
+            pred = match[0] if match else candidates[0]
             diff = _designs_differ(run.design, pred.design) if pred.design else []
             note = None
             if diff:

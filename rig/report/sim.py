@@ -156,6 +156,23 @@ def load_sim_file(path: str | Path) -> Prediction:
     return prediction_from_doc(doc, f"file {path.name}")
 
 
+def load_sim_files(path: str | Path) -> list[Prediction]:
+    """Every prediction of a file: one document, or a list of them (several designs, e.g.
+    `softbend simulate --json` run for 70A, 80A and 90A and gathered in a JSON list)."""
+    path = Path(path)
+    first = load_sim_file(path)  # checks the file, reads the first document
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    if not isinstance(doc, list):
+        return [first]
+    preds = []
+    for item in doc:
+        try:
+            preds.append(prediction_from_doc(item, f"file {path.name}"))
+        except BadInput:
+            continue  # an entry without points (a failed design) is skipped
+    return preds or [first]
+
+
 def cache_key(design: dict, pressures_kPa: list[float], code_version: str) -> str:
     blob = json.dumps(
         {

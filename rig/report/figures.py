@@ -446,7 +446,7 @@ def overlay(
         fax.set_title("Blocking force" + (", block runs" if blocks else ", all runs"))
     fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=7.5)
     caption = (
-        "All runs overlaid: mean angle over cycles per setpoint (solid: up, dashed: down), each "
-        "run's simulator prediction (dotted, same colour), and the blocking forces."
+        "Mean angle over cycles per setpoint (solid: up, dashed: down), each run's simulator "
+        "prediction (dotted, same colour), and the blocking forces."
     )
     return _render(fig, name, "All runs overlaid", caption)

@@ -72,6 +72,8 @@ class Emulator:
         self._eeprom: dict | None = None  # the stored record: {"cal": {...}, "crc": int}
         self._reset_cause = reset_cause
         self._thread: threading.Thread | None = None
+        self._out_changed_at = time.monotonic()
+        self._last_out = 0
         self._stop = threading.Event()
         self.master_fd = self.slave_fd = -1
         self.port = ""
@@ -110,6 +112,11 @@ class Emulator:
     def pwm_duty(self) -> float:
         with self._lock:
             return self.out / hw.PWM_COUNTS
+
+    def pwm_changed_at(self) -> float:
+        """time.monotonic() of the last change of the command (to the loop's 0.5 ms)."""
+        with self._lock:
+            return self._out_changed_at
 
     def set_analog_mV(self, channel: int, mV: float) -> None:
         if channel not in (0, 1):
@@ -509,6 +516,9 @@ class Emulator:
                         credit = min(credit + line_bytes, TX_RING)
                 else:
                     credit = min(credit + line_bytes, TX_RING)
+                if self.out != self._last_out:
+                    self._last_out = self.out
+                    self._out_changed_at = time.monotonic()
                 credit -= self._transmit(credit)
                 if not self.tx:
                     credit = min(credit, 1.0)

@@ -101,6 +101,10 @@ class SimavrBackend:
     def pwm_duty(self) -> float:
         return float(self._ask("P", "PWM ").split()[1])
 
+    def pwm_changed_at(self) -> float:
+        """time.monotonic() of the last change of the duty, stamped by the harness (100 us)."""
+        return float(self._ask("P", "PWM ").split()[5])
+
     def set_analog_mV(self, channel: int, mV: float) -> None:
         if channel not in (0, 1):
             raise ValueError("analog channel must be 0 (A0 monitor) or 1 (A1 force)")
@@ -151,6 +155,10 @@ class EmulatorBackend:
     def pwm_duty(self) -> float:
         self._check()
         return self.emulator.pwm_duty()
+
+    def pwm_changed_at(self) -> float:
+        self._check()
+        return self.emulator.pwm_changed_at()
 
     def set_analog_mV(self, channel: int, mV: float) -> None:
         self._check()

@@ -3,7 +3,9 @@
 Runs the real firmware in simavr paced to the wall clock (or the emulator), streams
 telemetry at --hz while sending heartbeats at --rtt-hz, and reports telemetry rate, loss,
 corruption, request round-trip times and how much of the line's byte rate is used.
-With --watchdog it also measures how long after the last host frame the firmware vents.
+With --watchdog it also measures how long after the last host frame the firmware vents:
+[ms after the heartbeat's reply arrived, ms after it was sent] (a lower and an upper
+bound on the time since the device received it), the vent stamped by the back end.
 """
 
 from __future__ import annotations
@@ -136,7 +138,7 @@ def _measure_watchdog(link, backend) -> dict:
         t_reply = time.monotonic()
         while backend.pwm_duty() > 0 and time.monotonic() - t_sent < 3 * timeout_ms / 1000 + 1:
             time.sleep(0.001)
-        t_off = time.monotonic()
+        t_off = backend.pwm_changed_at()  # stamped by the back end, to 0.1-0.5 ms
         out[f"watchdog_{timeout_ms}ms_vent_after_ms"] = [
             round((t_off - t_reply) * 1000, 1),
             round((t_off - t_sent) * 1000, 1),

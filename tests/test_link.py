@@ -267,6 +267,7 @@ def test_backend_interface_and_stopped_backend_raises(kind):
     b = start_backend(kind)
     assert b.kind == kind and b.port.startswith("/dev/pts/")
     assert b.pwm_duty() == 0.0
+    assert b.pwm_changed_at() <= time.monotonic()
     b.set_analog_mV(1, 1234.5)
     with pytest.raises(ValueError):
         b.set_analog_mV(2, 0)

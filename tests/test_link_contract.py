@@ -352,16 +352,16 @@ def test_host_watchdog_vents_on_time(link, backend):
         t_sent = time.monotonic()
         t_hb_mcu = link.heartbeat()
         t_reply = time.monotonic()
-        last_on = t_reply
         while backend.pwm_duty() > 0 and time.monotonic() - t_sent < 2.0:
-            last_on = time.monotonic()
             time.sleep(0.001)
-        t_off = time.monotonic()
+        # the back end stamps the moment the duty changed (immune to this process's
+        # scheduling); the polling time is only an upper bound on it
+        t_off = backend.pwm_changed_at()
+        assert t_off <= time.monotonic()
         link.pause_heartbeat(False)
         wait_for(lambda fr=frames: fr and fr[-1].state == "FAULT", 0.5)
         link.set_stream_hz(0)
         link.remove_telemetry_listener(frames.append)
-        assert last_on - t_reply >= timeout_ms / 1000 - 0.010
         assert t_off - t_sent >= timeout_ms / 1000
         assert t_off - t_reply <= timeout_ms / 1000 + 0.100
         first_fault = next(f for f in frames if f.state == "FAULT")

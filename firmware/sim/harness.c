@@ -6,7 +6,8 @@
  * stdout is "PTY /dev/pts/N". Control channel, one command per line on stdin, one reply
  * line on stdout each:
  *   A CH MV   set analog input CH (0 = A0 valve monitor, 1 = A1 force) to MV millivolts -> OK
- *   P         -> "PWM DUTY OCR1A ICR1 TCCR1A" (DUTY 0..1 on D9 / OC1A)
+ *   P         -> "PWM DUTY OCR1A ICR1 TCCR1A CHANGED" (DUTY 0..1 on D9 / OC1A; CHANGED the
+ *                CLOCK_MONOTONIC time in s of the last duty change, to 100 us)
  *   T         -> "TIME SIM_S WALL_S LAG_S RESETS SLIP_S"
  * Pacing: simulated time never runs ahead of the wall clock (it sleeps), and when the
  * host cannot keep up it falls behind by at most 2 ms; the rest is slipped (SLIP_S),
@@ -90,6 +91,9 @@ static double pwm_duty(unsigned *ocr, unsigned *icr, unsigned *tccr)
     return (avr->data[R_PORTB] & 0x02) ? 1.0 : 0.0;
 }
 
+static double last_duty = -1.0;
+static double duty_changed_at; /* CLOCK_MONOTONIC seconds of the last duty change */
+
 static char ctl_buf[256];
 static size_t ctl_len;
 static double t0;
@@ -105,7 +109,7 @@ static int handle_line(char *line)
     } else if (line[0] == 'P') {
         unsigned ocr, icr, tccr;
         double d = pwm_duty(&ocr, &icr, &tccr);
-        printf("PWM %.9f %u %u %u\n", d, ocr, icr, tccr);
+        printf("PWM %.9f %u %u %u %.6f\n", d, ocr, icr, tccr, duty_changed_at);
     } else if (line[0] == 'T') {
         double sim = (double)avr->cycle / F_CPU, wall = (wall_now() - t0) * speed;
         printf("TIME %.6f %.6f %.6f %u %.6f\n", sim, wall / speed, wall - sim, resets, slip);
@@ -221,6 +225,14 @@ int main(int argc, char **argv)
             if (st == cpu_Done || st == cpu_Crashed) {
                 fprintf(stderr, "softbend-sim: firmware stopped (state %d)\n", st);
                 return 1;
+            }
+        }
+        {   /* stamp duty changes with the wall clock, to 100 us */
+            unsigned ocr, icr, tccr;
+            double d = pwm_duty(&ocr, &icr, &tccr);
+            if (d != last_duty) {
+                last_duty = d;
+                duty_changed_at = wall_now();
             }
         }
         double sim = (double)avr->cycle / F_CPU;

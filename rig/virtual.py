@@ -148,7 +148,9 @@ def predict(
     """Solve the simulator path once per design (cached on disk), or the paper's line."""
     pressures = np.round(np.arange(0.0, max_kPa + 1e-9, step_kPa), 6)
     if os.environ.get("SOFTBEND_VIRTUAL_PREDICTION") == "paper":  # fast, for tests
-        return _paper_line(pressures)
+        pred = _paper_line(pressures)
+        pred.source = "paper line (SOFTBEND_VIRTUAL_PREDICTION=paper)"
+        return pred
     try:
         import simulator
 

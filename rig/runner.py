@@ -655,6 +655,7 @@ def parse_injections(items) -> list[tuple[str, float]]:
             "unplug",
             "stuck-valve",
             "force-overrange",
+            "force-silent",
             "valve-silent",
         ):
             raise BadInput(f"unknown fault {name!r}")

@@ -518,7 +518,7 @@ class VirtualRig:
     # -- faults ----------------------------------------------------------------------------
     def inject(self, fault: str, **kw) -> None:
         """'calibrator-dropout' (seconds=), 'garbage' (fraction=), 'unplug', 'stuck-valve',
-        'force-overrange' (N=), 'valve-silent'."""
+        'force-overrange' (N=), 'force-silent', 'valve-silent'."""
         self.faults_injected.append(fault)
         if fault == "calibrator-dropout":
             self._cal_port.dropout(kw.get("seconds", 30.0))
@@ -534,6 +534,8 @@ class VirtualRig:
             self.itv.stuck = True
         elif fault == "force-overrange":
             self.force_offset_N = kw.get("N", 100.0)
+        elif fault == "force-silent":
+            self._gsv_port.silent = True
         elif fault == "valve-silent":
             if self.backend is not None:
                 self._unplug_backend()

@@ -126,6 +126,7 @@ FAULTS = [
     ("garbage", "stale calibrator"),
     ("stuck-valve", "valve not tracking"),
     ("force-overrange", "force over range"),
+    ("force-silent", "force sensor sent nothing"),
     ("unplug", "valve"),
 ]
 
@@ -168,6 +169,19 @@ def test_injected_fault_ends_run_vented_with_reason(fault, reason, tmp_path):
             assert rig.itv.output_kPa < 2.0  # the chamber emptied
         assert any("ending the run" in e for e in run.events)
         assert len(run.samples) > 10
+
+
+def test_short_calibrator_dropout_is_ridden_out(tmp_path):
+    with VirtualRig(backend="twin", prediction=_pred()) as rig:
+        rig.camera = None
+
+        def on_step(step, runner):
+            if step.index == 1:
+                rig.inject("calibrator-dropout", seconds=0.5)
+
+        plan = Plan.defaults("ramp").apply({**FAST, "peak_kPa": 10.0, "step_kPa": 5.0})
+        res = run_plan(rig, plan, tmp_path, progress=False, on_step=on_step)
+    assert res.status == "complete", res.reason
 
 
 def test_overpressure_ends_run(tmp_path):

@@ -50,3 +50,35 @@ def test_demo_writes_both_runs_and_the_report(tmp_path):
     report = Path(doc["report"])
     assert report.is_file() and report.parent == out
     assert f"report: {report}" in r.stderr
+
+
+def test_summary_figure_fallback(tmp_path):
+    """Without the report package the demo draws angle and force against pressure."""
+    import numpy as np
+
+    from rig.commands.demo import summary_figure, write_prediction
+    from rig.runs import RunWriter
+    from rig.virtual import _paper_line
+
+    pred = _paper_line(np.arange(0.0, 30.1, 5.0))
+    dirs = []
+    for kind in ("ramp", "block"):
+        with RunWriter(tmp_path, kind) as w:
+            for i, (p, d) in enumerate([(0, "up"), (10, "up"), (20, "up"), (10, "down")]):
+                w.step(
+                    {
+                        "step": i,
+                        "cycle": 0,
+                        "direction": d,
+                        "setpoint_kPa": p,
+                        "calibrator_kPa": p + 0.1,
+                        "angle_deg": pred.angle_at(p),
+                        "force_N": pred.force_at(p) if kind == "block" else 0.0,
+                    }
+                )
+        dirs.append(w.path)
+    png = summary_figure(dirs, tmp_path / "summary.png", pred)
+    assert png.is_file() and png.stat().st_size > 10_000
+    doc = json.loads(write_prediction(pred, tmp_path / "p.json").read_text())
+    assert doc["points"][1] == {"pressure_kPa": 5.0, "angle_deg": pytest.approx(34 / 25 * 5 * 1.01)}
+    assert doc["blocking_force"][5]["force_N"] == pytest.approx(1.3)

@@ -79,10 +79,12 @@ sim/build/softbend-sim: sim/harness.c
 	@mkdir -p sim/build
 	$(HOSTCC) $(SIM_CFLAGS) $< -o $@ $(SIM_LIBS)
 
-flash: $(BUILD)/softbend.hex
+# the port is checked before anything is built
+flash:
 	@if [ -z "$(PORT)" ]; then echo "flash: no PORT given (make flash PORT=/dev/ttyUSB0)" >&2; exit 2; fi
 	@if [ ! -e "$(PORT)" ]; then echo "flash: port $(PORT) does not exist (is the Nano plugged in?)" >&2; exit 2; fi
-	$(AVRDUDE) -p $(MCU) -c arduino -P $(PORT) -b $(UPLOAD_BAUD) -D -U flash:w:$<:i
+	@$(MAKE) --no-print-directory $(BUILD)/softbend.hex
+	$(AVRDUDE) -p $(MCU) -c arduino -P $(PORT) -b $(UPLOAD_BAUD) -D -U flash:w:$(BUILD)/softbend.hex:i
 
 clean:
 	rm -rf $(BUILD) sim/build

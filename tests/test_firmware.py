@@ -192,6 +192,14 @@ def test_flash_command_line():
     proc = _cli("firmware", "flash", "--port", "/dev/ttyUSB0", "--dry-run")
     assert proc.returncode == 0
     assert proc.stdout.startswith("avrdude -p atmega328p -c arduino -P /dev/ttyUSB0 -b 115200")
+    # make's flash target, as a dry run (-n): the same avrdude line, baud selectable
+    proc = subprocess.run(
+        ["make", "-n", "-C", str(FIRMWARE_DIR), "flash", "PORT=/dev/null", "UPLOAD_BAUD=57600"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "avrdude -p atmega328p -c arduino -P /dev/null -b 57600 -D -U flash:w:" in proc.stdout
     proc = _cli("firmware", "flash", "--port", "/dev/ttyUSB0", "--upload-baud", "9600")
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
 

@@ -30,6 +30,7 @@ from rig.runs import RunWriter
 
 OVERPRESSURE_MARGIN_KPA = 2.0  # a reading this far above the host limit ends the run
 HEARTBEAT_S = 0.15  # the firmware's host-silence watchdog defaults to 500 ms
+FRESH_S = 0.3  # readings older than this are left out of samples and step means
 OUTER_LOOP_KI = 3.0  # 1/s: integral gain of the calibrator outer loop
 
 
@@ -124,18 +125,23 @@ class Runner:
         self.command_kPa = kPa
 
     def _calibrator_kPa(self) -> float | None:
+        """The calibrator's reading if it is fresh; a stale one is not logged as a sample."""
         cal = self.rig.calibrator
         if cal is None:
             return None
         r = cal.latest()
-        return None if r is None else r.pressure_kPa
+        if r is None or time.monotonic() - r.t > FRESH_S:
+            return None
+        return r.pressure_kPa
 
     def _force(self) -> float | None:
         f = self.rig.force
         if f is None:
             return None
         r = f.latest()
-        return None if r is None else r[1]
+        if r is None or time.monotonic() - r[0] > FRESH_S:
+            return None
+        return r[1]
 
     # -- one sample: read, log, check safety, correct -------------------------------------
     def tick(self, dt: float, safety: bool = True) -> None:
@@ -144,7 +150,7 @@ class Runner:
         cal = self._calibrator_kPa()
         force = self._force()
         now = time.monotonic()
-        mon = st.monitor_kPa if st else None
+        mon = st.monitor_kPa if st and now - st.t <= FRESH_S else None
         self._hist.append((now, mon, cal, force))
         w.sample(
             step=self.step.index if self.step else None,

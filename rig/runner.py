@@ -430,6 +430,10 @@ class Runner:
                 leave=True,
             )
         status, reason, interrupted = "complete", None, False
+        cal = rig.calibrator
+        old_hook = getattr(cal, "on_bad_line", None) if cal is not None else None
+        if cal is not None and hasattr(cal, "on_bad_line"):
+            cal.on_bad_line = self._bad_calibrator_line
         try:
             self.wait_for_devices()
             rig.valve.arm()
@@ -456,9 +460,18 @@ class Runner:
                 self._bar.close()
                 self._bar = None
             self.shutdown(status, reason)
+            if cal is not None and hasattr(cal, "on_bad_line"):
+                cal.on_bad_line = old_hook
         if interrupted:
             raise KeyboardInterrupt
         return RunResult(w.path, status, reason, self.rows, self.summary())
+
+    def _bad_calibrator_line(self, line: bytes) -> None:
+        """Unparsable calibrator lines go to events.log: the first five, then every 100th."""
+        self._bad_lines = getattr(self, "_bad_lines", 0) + 1
+        n = self._bad_lines
+        if n <= 5 or n % 100 == 0:
+            self.event("WARNING", f"calibrator line rejected (#{n}): {line[:40]!r}")
 
     def wait_for_devices(self, timeout_s: float = 3.0) -> None:
         """Before arming: every streaming device has sent its first reading."""

@@ -156,6 +156,7 @@ def test_injected_fault_ends_run_vented_with_reason(fault, reason, tmp_path):
         assert run.manifest["ended_utc"]
         if fault == "garbage":
             assert run.manifest["summary"]["calibrator_lines_bad"] > 5
+            assert sum("calibrator line rejected" in e for e in run.events) == 5
         if fault == "unplug":
             # the host cannot vent through a dead link: the controller lost power, its
             # command went to 0 V and the valve exhausted

@@ -45,19 +45,32 @@ def _cross(a, b):
 
 
 # ----------------------------------------------------------------------------- beams
+def _atan_c(u):
+    """arctan that is exact under a complex step (first order in the imaginary part)."""
+    if np.iscomplexobj(u):
+        a = u.real
+        return np.arctan(a) + 1j * (u.imag / (1.0 + a * a))
+    return np.arctan(u)
+
+
 def beam_measures(x1, x2, A1, A2, l0):
+    """Axial u, twist tw and the end rotations relative to the chord.
+
+    End rotation about the node's 3 axis: atan(-a_i2.e1 / a_i1.e1), about its 2 axis:
+    atan(a_i3.e1 / a_i1.e1); exact for a rotation about one axis, smooth to 90 deg."""
     d = x2 - x1
     ln = np.sqrt(_dot(d, d))
     e1 = d / ln[..., None]
-    a12, a13 = A1[..., :, 1], A1[..., :, 2]
-    a22, a23 = A2[..., :, 1], A2[..., :, 2]
+    a11, a12, a13 = A1[..., :, 0], A1[..., :, 1], A1[..., :, 2]
+    a21, a22, a23 = A2[..., :, 0], A2[..., :, 1], A2[..., :, 2]
     u = ln - l0
     tw = 0.5 * (_dot(a13, a22) - _dot(a12, a23))
-    t1y = _dot(a13, e1)
-    t1z = -_dot(a12, e1)
-    t2y = _dot(a23, e1)
-    t2z = -_dot(a22, e1)
-    return ln, e1, u, tw, t1y, t1z, t2y, t2z
+    c1, c2 = _dot(a11, e1), _dot(a21, e1)
+    n1y, n1z = _dot(a13, e1), -_dot(a12, e1)
+    n2y, n2z = _dot(a23, e1), -_dot(a22, e1)
+    t1y, t1z = _atan_c(n1y / c1), _atan_c(n1z / c1)
+    t2y, t2z = _atan_c(n2y / c2), _atan_c(n2z / c2)
+    return ln, e1, u, tw, t1y, t1z, t2y, t2z, (c1, c2, n1y, n1z, n2y, n2z)
 
 
 def beam_forces(p, u, tw, t1y, t1z, t2y, t2z):
@@ -74,22 +87,34 @@ def beam_forces(p, u, tw, t1y, t1z, t2y, t2z):
 
 
 def beam_energy(x1, x2, A1, A2, p):
-    _, _, u, tw, t1y, t1z, t2y, t2z = beam_measures(x1, x2, A1, A2, p["l0"])
+    _, _, u, tw, t1y, t1z, t2y, t2z, _ = beam_measures(x1, x2, A1, A2, p["l0"])
     N, Mt, M1y, M2y, M1z, M2z = beam_forces(p, u, tw, t1y, t1z, t2y, t2z)
     return 0.5 * (N * u + Mt * tw + M1y * t1y + M2y * t2y + M1z * t1z + M2z * t2z)
 
 
 def beam_grad(x1, x2, A1, A2, p):
     """Gradient (ne, 12) ordered x1, x2, w1, w2 (spins, spatial)."""
-    ln, e1, u, tw, t1y, t1z, t2y, t2z = beam_measures(x1, x2, A1, A2, p["l0"])
+    ln, e1, u, tw, t1y, t1z, t2y, t2z, aux = beam_measures(x1, x2, A1, A2, p["l0"])
+    c1, c2, n1y, n1z, n2y, n2z = aux
     N, Mt, M1y, M2y, M1z, M2z = beam_forces(p, u, tw, t1y, t1z, t2y, t2z)
-    a12, a13 = A1[..., :, 1], A1[..., :, 2]
-    a22, a23 = A2[..., :, 1], A2[..., :, 2]
-    v = M1y[..., None] * a13 - M1z[..., None] * a12 + M2y[..., None] * a23 - M2z[..., None] * a22
+    a11, a12, a13 = A1[..., :, 0], A1[..., :, 1], A1[..., :, 2]
+    a21, a22, a23 = A2[..., :, 0], A2[..., :, 1], A2[..., :, 2]
+
+    # M grad(atan(n / c)) = al grad(n) + be grad(c), al = M c / (c^2 + n^2), be = -M n / (...)
+    def coef(M, n, c):
+        r = M / (c * c + n * n)
+        return (r * c)[..., None], (-r * n)[..., None]
+
+    a1y, b1y = coef(M1y, n1y, c1)
+    a1z, b1z = coef(M1z, n1z, c1)
+    a2y, b2y = coef(M2y, n2y, c2)
+    a2z, b2z = coef(M2z, n2z, c2)
+    # d(n)/d(e1) and d(c)/d(e1) are the directors; e1 depends on d through P = (I - e1 e1)/ln
+    v = a1y * a13 - a1z * a12 + (b1y + b1z) * a11 + a2y * a23 - a2z * a22 + (b2y + b2z) * a21
     gd = N[..., None] * e1 + (v - e1 * _dot(e1, v)[..., None]) / ln[..., None]
     gt = 0.5 * Mt[..., None] * (_cross(a13, a22) - _cross(a12, a23))
-    gw1 = M1y[..., None] * _cross(a13, e1) + M1z[..., None] * _cross(e1, a12) + gt
-    gw2 = M2y[..., None] * _cross(a23, e1) + M2z[..., None] * _cross(e1, a22) - gt
+    gw1 = a1y * _cross(a13, e1) + a1z * _cross(e1, a12) + (b1y + b1z) * _cross(a11, e1) + gt
+    gw2 = a2y * _cross(a23, e1) + a2z * _cross(e1, a22) + (b2y + b2z) * _cross(a21, e1) - gt
     return np.concatenate([-gd, gd, gw1, gw2], axis=-1)
 
 
@@ -128,7 +153,7 @@ def beam_hessian(x1, x2, A1, A2, p):
 
 def beam_strain(x1, x2, A1, A2, p):
     """Largest fibre strain per element: |axial| + bending at either end."""
-    _, _, u, tw, t1y, t1z, t2y, t2z = beam_measures(x1, x2, A1, A2, p["l0"])
+    _, _, u, tw, t1y, t1z, t2y, t2z, _ = beam_measures(x1, x2, A1, A2, p["l0"])
     l0 = p["l0"]
     ky1 = (4 * t1y + 2 * t2y) / l0
     ky2 = (2 * t1y + 4 * t2y) / l0

@@ -325,6 +325,9 @@ class Problem:
             big_r = np.max(np.abs(dd[:, 3:])) / 0.5
             alpha = 1.0 / max(1.0, big_t, big_r)
             slope = float(g @ d)
+            if slope > 0 and rn > 1e-4 * scale:
+                # an indefinite tangent gave an ascent direction: go downhill instead
+                d, slope = -d, -slope
             if slope < 0 and rn > 1e-4 * scale:
                 e0 = self.energy(s, load)
                 for _ in range(8):

@@ -41,6 +41,29 @@ def _percentile(values: list[float], q: float) -> float:
     return s[k]
 
 
+def _cpu_times() -> list[int] | None:
+    """The aggregate `cpu` line of /proc/stat (Linux), or None."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+def _load_context(before: list[int] | None) -> dict:
+    """How busy the machine was during the benchmark (its numbers depend on it)."""
+    import os
+
+    out = {"load_average_1min": round(os.getloadavg()[0], 2)}
+    after = _cpu_times()
+    if before and after and len(after) > 7:
+        d = [b - a for a, b in zip(before, after)]
+        total = sum(d[:8]) or 1
+        out["cpu_idle_fraction"] = round((d[3] + d[4]) / total, 3)
+        out["cpu_steal_fraction"] = round(d[7] / total, 3)  # a VM's host taking the CPU
+    return out
+
+
 def run(args) -> dict:
     from rig.firmware_backend import start_backend
     from rig.link import ValveLink
@@ -49,6 +72,7 @@ def run(args) -> dict:
         raise BadInput("need --seconds > 0, 0 <= --hz <= 500 and --rtt-hz > 0")
     backend = None
     result: dict = {}
+    cpu0 = _cpu_times()
     if args.port:
         port, kind = args.port, "device"
     else:
@@ -64,6 +88,8 @@ def run(args) -> dict:
             if kind == "simavr" and result:
                 result["sim_slip_s"] = round(backend.sim_time()["slip_s"], 4)
             backend.stop()
+    if result:
+        result.update(_load_context(cpu0))
     return result
 
 
@@ -125,24 +151,40 @@ def _measure(link, args, kind: str) -> dict:
 
 
 def _measure_watchdog(link, backend) -> dict:
+    """Vent delay after the last host frame: wall clock [from the reply, from the send],
+    the simulation's slip in that window, and MCU time (from 500 Hz telemetry)."""
     out = {}
     for timeout_ms in (500, 100):
+        frames = []
         link.set_watchdog_ms(timeout_ms)
+        link.add_telemetry_listener(frames.append)
+        link.set_stream_hz(250)
         link.arm()
         link.set_counts(50)
         deadline = time.monotonic() + 1
         while backend.pwm_duty() == 0 and time.monotonic() < deadline:
             time.sleep(0.001)
+        slip0 = backend.sim_time()["slip_s"] if hasattr(backend, "sim_time") else 0.0
         t_sent = time.monotonic()
-        link.heartbeat()
+        t_hb = link.heartbeat()
         t_reply = time.monotonic()
         while backend.pwm_duty() > 0 and time.monotonic() - t_sent < 3 * timeout_ms / 1000 + 1:
             time.sleep(0.001)
         t_off = backend.pwm_changed_at()  # stamped by the back end, to 0.1-0.5 ms
-        out[f"watchdog_{timeout_ms}ms_vent_after_ms"] = [
+        slip1 = backend.sim_time()["slip_s"] if hasattr(backend, "sim_time") else 0.0
+        deadline = time.monotonic() + 0.5
+        while not any(f.state == "FAULT" for f in frames) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        link.set_stream_hz(0)
+        link.remove_telemetry_listener(frames.append)
+        fault = next((f for f in frames if f.state == "FAULT"), None)
+        key = f"watchdog_{timeout_ms}ms"
+        out[f"{key}_vent_after_ms"] = [
             round((t_off - t_reply) * 1000, 1),
             round((t_off - t_sent) * 1000, 1),
         ]
+        out[f"{key}_sim_slip_ms"] = round((slip1 - slip0) * 1000, 1)
+        out[f"{key}_vent_after_mcu_ms"] = (fault.t_mcu_ms - t_hb) if fault else None
         link.clear_fault()
     link.set_watchdog_ms(500)
     return out

@@ -337,9 +337,17 @@ def test_telemetry_beyond_the_line_rate_is_dropped_and_counted(link):
     assert link.stats["frames_corrupt"] == corrupt0
 
 
+def _slip_s(backend) -> float:
+    """Simulated time the simavr harness gave up because the machine could not keep pace."""
+    return backend.sim_time()["slip_s"] if hasattr(backend, "sim_time") else 0.0
+
+
 def test_host_watchdog_vents_on_time(link, backend):
     """Vents no earlier than the timeout and within 100 ms after it (wall clock), and in
-    MCU time strictly after it."""
+    MCU time strictly after it. Pacing never runs the simulation faster than the wall
+    clock, so the lower bound holds always; when a starved machine (here: VMs with heavy
+    CPU steal) made the simulation slip behind, the slipped time is not the firmware's
+    and is allowed on top of the upper bound."""
     for timeout_ms in (500, 200):
         link.set_watchdog_ms(timeout_ms)
         frames = []
@@ -349,6 +357,7 @@ def test_host_watchdog_vents_on_time(link, backend):
         link.set_counts(100)
         assert wait_for(lambda: backend.pwm_duty() > 0)
         link.pause_heartbeat()
+        slip0 = _slip_s(backend)
         t_sent = time.monotonic()
         t_hb_mcu = link.heartbeat()
         t_reply = time.monotonic()
@@ -358,12 +367,13 @@ def test_host_watchdog_vents_on_time(link, backend):
         # scheduling); the polling time is only an upper bound on it
         t_off = backend.pwm_changed_at()
         assert t_off <= time.monotonic()
+        slipped = _slip_s(backend) - slip0
         link.pause_heartbeat(False)
         wait_for(lambda fr=frames: fr and fr[-1].state == "FAULT", 0.5)
         link.set_stream_hz(0)
         link.remove_telemetry_listener(frames.append)
         assert t_off - t_sent >= timeout_ms / 1000
-        assert t_off - t_reply <= timeout_ms / 1000 + 0.100
+        assert t_off - t_reply <= timeout_ms / 1000 + 0.100 + slipped, f"slipped {slipped} s"
         first_fault = next(f for f in frames if f.state == "FAULT")
         last_armed = [f for f in frames if f.state == "ARMED"][-1]
         assert last_armed.t_mcu_ms - t_hb_mcu <= timeout_ms

@@ -280,7 +280,11 @@ def reproduce(
     solve = solve or real_solve
     fig_dir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
-    results: dict = {"design_defaults": design_defaults(), "timings_s": {}}
+    results: dict = {
+        "design_defaults": design_defaults(),
+        "timings_s": {},
+        "core": {"git_at_start": _git_revision(), "fingerprint": core_fingerprint()},
+    }
 
     # Figure 6
     t0 = time.perf_counter()
@@ -361,6 +365,48 @@ def reproduce(
 # --------------------------------------------------------------------------- the document
 
 
+def _short(v):
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return v
+
+
+def _core_readme() -> str:
+    try:
+        return (HERE / "README.md").read_text()
+    except OSError:
+        return ""
+
+
+def core_parameter_notes() -> str:
+    """The '## Parameters ...' section of simulator/README.md (the core's own account)."""
+    text = _core_readme()
+    start = text.find("\n## Parameters")
+    if start < 0:
+        return ""
+    body = text[start + 1 :].split("\n", 1)[1] if "\n" in text[start + 1 :] else ""
+    end = body.find("\n## ")
+    body = body if end < 0 else body[:end]
+    return "\n".join("> " + line if line else ">" for line in body.strip().splitlines())
+
+
+def core_calibrated_on_34() -> bool:
+    notes = core_parameter_notes()
+    return "calibrated" in notes and "34 deg" in notes
+
+
+def reason_class(reason: str | None) -> str:
+    """A failure reason of the simulator in a few words."""
+    r = reason or ""
+    if r.startswith("error:"):
+        return r[:80]
+    if r.startswith("limit point"):
+        return "limit point (tangent stiffness vanished or response rate blew up)"
+    if "tangent still stiff" in r or "no converged equilibrium" in r:
+        return "Newton stopped converging with the tangent still stiff (a solver failure)"
+    return r[:80] or "?"
+
+
 def _pct(k, n) -> str:
     return f"{100 * k / n:.0f} % of {n}" if n else "-"
 
@@ -416,6 +462,14 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
         f"{r['timings_s']['total']:.0f} s. Numbers in `{rel}/results.json`."
     )
     w("")
+    core = r.get("core") or {}
+    if core:
+        w(
+            f"Simulator core: git {core.get('git_at_start') or '?'} when the run started, "
+            f"source fingerprint {core.get('fingerprint') or '?'} (simulator/*.py without the "
+            f"sweep, bench and reproduce scripts; now {core_fingerprint()})."
+        )
+        w("")
     w("## Design parameters (the simulator's defaults, no tuning here)")
     w("")
     d = r["design_defaults"]
@@ -425,14 +479,17 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
         w("| parameter | value |")
         w("| --- | --- |")
         for k, v in d.items():
-            w(f"| {k} | {v} |")
+            w(f"| {k} | {_short(v)} |")
         w("")
+        calib = core_parameter_notes()
+        if calib:
+            w("The simulator's own account of these choices (quoted from `simulator/README.md`):")
+            w("")
+            w(calib)
+            w("")
         w(
-            "T (tube wall), b (beam width), t (radial beam thickness) and g (gap) are not in the "
-            "paper's text; the values above are the simulator's own choice (and its single "
-            "calibration, if any, on the experiment's 34 deg at 25 kPa): see the simulator's "
-            "README for how they were chosen. Everything below is a prediction with this one "
-            "parameter set; only n and E change."
+            "Everything below is computed with this one parameter set and no further tuning; "
+            "only n and E (or the hardness) change."
         )
     w("")
 
@@ -539,7 +596,11 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
     for e in f6["pressures"]:
         if e["failed"]:
             lasts = [f["last_converged_kPa"] for f in e["failed"] if f["last_converged_kPa"]]
-            reasons = sorted({(f["reason"] or "?").split(":")[0][:60] for f in e["failed"]})
+            counts: dict[str, int] = {}
+            for f in e["failed"]:
+                c = reason_class(f["reason"])
+                counts[c] = counts.get(c, 0) + 1
+            reasons = [f"{v} x {k}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1])]
             cells = ", ".join("({}, {:g})".format(f["n"], f["E_MPa"]) for f in e["failed"][:12])
             more = " ..." if len(e["failed"]) > 12 else ""
             lo = _f(min(lasts) if lasts else None, "g")
@@ -579,12 +640,21 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
     if a25 is not None:
         dev = 100 * (a25 / EXPERIMENT_ANGLE_DEG - 1)
         w("")
+        if core_calibrated_on_34():
+            why = (
+                "The simulator's one calibrated parameter (b, see above) was fitted on exactly "
+                "this number, so closeness here is by construction, not a prediction"
+            )
+        else:
+            why = (
+                "If the simulator's one calibrated parameter was fitted on this number, this "
+                "agreement is by construction, not a prediction"
+            )
         w(
             f"Model at 25 kPa: **{a25:.1f} deg**, {dev:+.1f} % from the experiment's 34 deg "
-            f"({'within' if abs(dev) <= 10 else 'outside'} the paper's 10 %). "
-            "If the simulator's one calibrated parameter was fitted on this number, this "
-            "agreement is by construction, not a prediction; the shape of the line (its "
-            "linearity) and everything else in this document are predictions."
+            f"({'within' if abs(dev) <= 10 else 'outside'} the paper's 10 %). {why}; the "
+            "shape of the line (its linearity) and everything else in this document are "
+            "predictions."
         )
         if abs(dev) > 10:
             disagreements.append(
@@ -717,6 +787,20 @@ Why the two can differ, and what is known about it:
 """
 
 
+def render_only(out_md: Path, fig_dir: Path) -> dict:
+    """Rewrite the document from fig_dir/results.json and the sweep's CSV (no solving)."""
+    results = json.loads((fig_dir / "results.json").read_text())
+    sweep_dir = fig_dir / "fig6"
+    results["fig6"] = json.loads((sweep_dir / "optimum.json").read_text())
+    results["fig6_trends"] = sweep_trends(read_rows(sweep_dir / "sweep.csv"), FIG6_PRESSURES_KPA)
+    if "core" not in results:
+        stamp = sweep_dir / "core_fingerprint.txt"
+        finger = stamp.read_text().strip() if stamp.exists() else None
+        results["core"] = {"git_at_start": None, "fingerprint": finger}
+    out_md.write_text(render_markdown(results, out_md, fig_dir))
+    return results
+
+
 def _relpath(target: Path, start: Path) -> str:
     import os
 
@@ -740,7 +824,16 @@ def main(argv=None) -> int:
         metavar="S",
         help="stop the sweep after S seconds (the rest is marked not computed; rerun resumes)",
     )
+    ap.add_argument(
+        "--render-only",
+        action="store_true",
+        help="rewrite the document from the figure folder's results.json, solve nothing",
+    )
     args = ap.parse_args(argv)
+    if args.render_only:
+        render_only(Path(args.out), Path(args.figures))
+        print(f"wrote {args.out}", file=sys.stderr)
+        return 0
     r = reproduce(
         Path(args.out),
         Path(args.figures),

@@ -151,3 +151,22 @@ def test_coarse_to_fine_puts_the_paper_region_first():
     }
     nxt = order[8 : 8 + 34]  # 4 x 9 even-even designs, 2 of them already in the first 8
     assert all(p["n"] % 2 == 0 and p["E_MPa"] % 2 == 0 for p in nxt)
+
+
+def test_render_only_rewrites_the_document_without_solving(tmp_path):
+    md, figs = tmp_path / "R.md", tmp_path / "reproduction"
+    reproduce.reproduce(
+        md,
+        figs,
+        solve=fake_solve,
+        blocking=False,
+        workers=1,
+        n_values=[8],
+        E_values=[7],
+        progress=False,
+    )
+    md.write_text("stale")
+    assert reproduce.main(["--out", str(md), "--figures", str(figs), "--render-only"]) == 0
+    text = md.read_text()
+    assert text.startswith("# Reproducing Pan et al.") and "Figure 9" in text
+    assert "fingerprint" in text

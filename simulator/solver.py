@@ -19,6 +19,8 @@ import scipy.sparse.linalg as spla
 from simulator import mechanics as mech
 from simulator.geometry import Model
 
+GROW_ITS = 4  # grow the load step after a step that converged within this many iterations
+
 
 class SolveFailed(RuntimeError):
     pass
@@ -423,7 +425,7 @@ def continuation(
             out.steps += 1
             if progress:
                 progress(load, s)
-            if its <= 4:
+            if its <= GROW_ITS:
                 dp *= 1.6
             elif its > 8:
                 dp *= 0.6

@@ -310,7 +310,9 @@ def reproduce(
         time_budget_s=time_budget_s,
     )
     results["fig6_missing"] = summary.designs_missing
-    results["fig6_trends"] = sweep_trends(read_rows(summary.csv_path), FIG6_PRESSURES_KPA)
+    rows6 = read_rows(summary.csv_path)
+    results["fig6_trends"] = sweep_trends(rows6, FIG6_PRESSURES_KPA)
+    results["fig6_constrained"] = constrained_optima(rows6, FIG6_PRESSURES_KPA)
     results["fig6"] = summary.optimum
     results["fig6_grid"] = {"n": ns, "E_MPa": Es, "designs": len(ns) * len(Es)}
     results["timings_s"]["fig6_sweep"] = summary.wall_s
@@ -409,6 +411,40 @@ def reason_class(reason: str | None) -> str:
 
 def _pct(k, n) -> str:
     return f"{100 * k / n:.0f} % of {n}" if n else "-"
+
+
+STRETCH_LIMITS = (1.5, 2.0, 3.0)
+
+
+def constrained_optima(rows: list[dict], pressures, limits=STRETCH_LIMITS) -> list[dict]:
+    """Per pressure and rubber-stretch limit: the best design whose largest rubber stretch
+    stays within the limit (a what-if: the model itself has no rupture criterion)."""
+    out = []
+    for p in pressures:
+        ok = [
+            r
+            for r in rows
+            if abs(float(r["pressure_kPa"]) - p) < 1e-9
+            and r["converged"] == "true"
+            and _num(r["max_stretch"]) is not None
+        ]
+        for lim in limits:
+            adm = [r for r in ok if float(r["max_stretch"]) <= lim]
+            best = max(adm, key=lambda r: float(r["angle_deg"])) if adm else None
+            out.append(
+                {
+                    "pressure_kPa": p,
+                    "stretch_limit": lim,
+                    "admissible": len(adm),
+                    "of": len(ok),
+                    "n": int(best["n"]) if best else None,
+                    "E_MPa": float(best["E_MPa"]) if best else None,
+                    "E_over_mu": float(best["E_over_mu"]) if best else None,
+                    "angle_deg": float(best["angle_deg"]) if best else None,
+                    "max_beam_strain": _num(best["max_beam_strain"]) if best else None,
+                }
+            )
+    return out
 
 
 def sweep_trends(rows: list[dict], pressures) -> list[dict]:
@@ -557,6 +593,33 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
                 "has no interior optimum there"
             )
     w("")
+    cons = r.get("fig6_constrained") or []
+    if cons:
+        w(
+            "What if the rubber may stretch only so far? The model has no rupture or "
+            "ballooning criterion, and the unconstrained optimum can sit where the rubber "
+            "stretches several-fold. Best design among those whose largest rubber stretch "
+            "stays within a limit (a what-if, not a tuned result):"
+        )
+        w("")
+        w(
+            "| P (kPa) | stretch limit | admissible designs | n | E/mu_r (E MPa) | angle | "
+            "max beam strain |"
+        )
+        w("| --- | --- | --- | --- | --- | --- | --- |")
+        for c in cons:
+            if c["n"] is None:
+                w(
+                    f"| {c['pressure_kPa']:g} | {c['stretch_limit']:g} | 0/{c['of']} | - | - | "
+                    "- | - |"
+                )
+                continue
+            w(
+                f"| {c['pressure_kPa']:g} | {c['stretch_limit']:g} | {c['admissible']}/{c['of']}"
+                f" | {c['n']} | {c['E_over_mu']:g} ({c['E_MPa']:g}) | {c['angle_deg']:.1f} deg |"
+                f" {_f(c['max_beam_strain'], '.2f')} |"
+            )
+        w("")
     trends = r.get("fig6_trends") or []
     if trends:
         w(
@@ -792,7 +855,9 @@ def render_only(out_md: Path, fig_dir: Path) -> dict:
     results = json.loads((fig_dir / "results.json").read_text())
     sweep_dir = fig_dir / "fig6"
     results["fig6"] = json.loads((sweep_dir / "optimum.json").read_text())
-    results["fig6_trends"] = sweep_trends(read_rows(sweep_dir / "sweep.csv"), FIG6_PRESSURES_KPA)
+    rows6 = read_rows(sweep_dir / "sweep.csv")
+    results["fig6_trends"] = sweep_trends(rows6, FIG6_PRESSURES_KPA)
+    results["fig6_constrained"] = constrained_optima(rows6, FIG6_PRESSURES_KPA)
     if "core" not in results:
         stamp = sweep_dir / "core_fingerprint.txt"
         finger = stamp.read_text().strip() if stamp.exists() else None

@@ -170,3 +170,42 @@ def test_render_only_rewrites_the_document_without_solving(tmp_path):
     text = md.read_text()
     assert text.startswith("# Reproducing Pan et al.") and "Figure 9" in text
     assert "fingerprint" in text
+
+
+def test_constrained_optima_respect_the_stretch_limit():
+    rows = [
+        {
+            "n": "6",
+            "E_MPa": "4.0",
+            "E_over_mu": "80.0",
+            "pressure_kPa": "30.0",
+            "converged": "true",
+            "angle_deg": "70.0",
+            "max_stretch": "9.0",
+            "max_beam_strain": "2",
+        },
+        {
+            "n": "8",
+            "E_MPa": "7.0",
+            "E_over_mu": "140.0",
+            "pressure_kPa": "30.0",
+            "converged": "true",
+            "angle_deg": "40.0",
+            "max_stretch": "1.9",
+            "max_beam_strain": ".5",
+        },
+        {
+            "n": "8",
+            "E_MPa": "5.0",
+            "E_over_mu": "100.0",
+            "pressure_kPa": "30.0",
+            "converged": "false",
+            "angle_deg": "",
+            "max_stretch": "",
+            "max_beam_strain": "",
+        },
+    ]
+    by = {c["stretch_limit"]: c for c in reproduce.constrained_optima(rows, [30.0], (1.5, 2, 10))}
+    assert by[1.5]["n"] is None and by[1.5]["of"] == 2
+    assert (by[2]["n"], by[2]["E_MPa"], by[2]["admissible"]) == (8, 7.0, 1)
+    assert (by[10]["n"], by[10]["angle_deg"]) == (6, 70.0)

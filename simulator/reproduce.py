@@ -827,26 +827,40 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
 EXPLANATION = """\
 Why the two can differ, and what is known about it:
 
+- **No interior optimum in this model at higher pressure.** With linear elastic cells and a
+  Neo-Hookean tube that never ruptures, softer cells (smaller E/mu_r) and longer cells
+  (smaller n, larger l/w) let the tube expand more in the hoop direction, and the NPR/PPR
+  halves turn more of that into differential axial strain: the trends table above shows in
+  how many neighbouring pairs this holds. The best design then sits on the edge of the grid,
+  where the rubber stretches several-fold and the beams' fibre strains pass 100 %; nothing in
+  the model stops it (no rupture, no contact between beams, no strain limit). The paper's
+  optima lie inside the grid (E/mu_r 100-142, n 7-8). The paper does not say what limits its
+  sweep; plausible causes are Abaqus runs that stopped before the target pressure (excessive
+  distortion or a limit point) being read as small angles, or its shell elements' bending
+  stiffness across whole cells. The stretch-limit table shows how the optimum moves toward
+  stiffer cells when extreme ballooning is excluded; it is a what-if, not a calibration.
 - **The paper's unknowns.** The tube wall T, beam width b, radial thickness t and gap g are
-  not in the paper's text (its Table 2 lost its column names). The angle and, above all, the
-  pressure at which a design stops carrying load depend strongly on them; a different
-  plausible choice moves the heatmaps' optima. At most one of them was calibrated, on one
-  number (34 deg at 25 kPa), so the Figure 6 optima are genuine predictions of this model.
-- **Failed designs shape an optimum.** Soft cells (small E/mu_r) carry less hoop stress, the
-  tube balloons and the path reaches a limit point; under load control no equilibrium exists
-  above it. Those cells are grey in the heatmaps; an optimum next to them is flagged, since
-  the angle grows toward the limit point and the best surviving design is then the one that
-  *just* survives. The paper does not say whether any of its designs failed.
+  not in the paper's text (its Table 2 lost its column names). The angle, and where the
+  strains become extreme, depend strongly on them; another plausible choice moves the
+  heatmaps. One of them (b) was calibrated, on one number (34 deg at 25 kPa), so the
+  Figure 6 optima are predictions of this model, not fits.
+- **Failed designs shape an optimum.** A design whose path stops before a pressure (a limit
+  point, or Newton failing) has no angle there; it is grey with a red x in the heatmaps, and
+  an optimum next to such a design is flagged, since the best surviving design is then the
+  one that *just* survives.
 - **Reading of E/mu_r.** The paper reports optima at E/mu_r = 100 and 142 (E = 5 and 7.1
-  MPa). Its own prototype (70A, 7.02 MPa, n = 8) is the 30 kPa optimum, and its 45.4 deg at
+  MPa). Its prototype (70A, 7.02 MPa, n = 8) is its 30 kPa optimum, and its 45.4 deg at
   30 kPa and the experiment's 34 deg at 25 kPa are two different results: linear scaling of
   45.4 deg to 25 kPa gives 37.8 deg, 11 % above 34.
-- **Mesh of the tube.** Like the paper, the tube's triangles are built on the beam nodes, so
-  the rubber cannot balloon between beams; the ballooning that the paper photographs for
-  70A (Figure 8) is missing, which tends to overstate the stiffness of soft designs.
-- **Linear elastic cells.** The cells are linear elastic (the paper's Saint Venant-Kirchhoff
-  assumption) although the largest beam strains in the tables above can exceed the 5 % range
-  over which Table 1's moduli were fitted; where they do, the model is outside its data.
+- **Linearity.** The paper reports an angle linear in pressure; this model's curve is convex
+  (the bending rate grows with pressure as the tube balloons); see R^2 and the slopes above.
+- **Mesh of the tube.** Like the paper (as the notes read it), the tube's triangles span
+  whole cells, so the rubber cannot bulge between beams; the local ballooning the paper
+  photographs for 70A (Figure 8) is outside the model. Using every beam node for the tube
+  changes the angle by about 20 % (simulator/README.md).
+- **Linear elastic cells.** The cells are linear elastic (the paper's assumption) although
+  Table 1's moduli were fitted up to 5 % strain and the beam strains above are far larger;
+  there the model is outside its data.
 """
 
 

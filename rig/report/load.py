@@ -17,34 +17,8 @@ import numpy as np
 import pandas as pd
 
 from rig.errors import BadInput
+from rig.runs import SAMPLE_COLUMNS, STEP_COLUMNS  # the schema has one home
 
-SAMPLE_COLUMNS = [
-    "t_s",
-    "step",
-    "setpoint_kPa",
-    "command_counts",
-    "valve_monitor_kPa",
-    "calibrator_kPa",
-    "force_N",
-    "state",
-    "faults",
-]
-STEP_COLUMNS = [
-    "step",
-    "cycle",
-    "direction",
-    "setpoint_kPa",
-    "valve_monitor_kPa",
-    "calibrator_kPa",
-    "calibrator_std_kPa",
-    "angle_deg",
-    "angle_ok",
-    "force_N",
-    "settled",
-    "t_start_s",
-    "t_end_s",
-    "frame",
-]
 _NUMERIC_SAMPLES = [
     "t_s",
     "step",

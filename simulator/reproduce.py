@@ -501,7 +501,8 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
     core = r.get("core") or {}
     if core:
         w(
-            f"Simulator core: git {core.get('git_at_start') or '?'} when the run started, "
+            f"Simulator core: git {core.get('git_at_start') or '(not recorded)'} when the run "
+            "started, "
             f"source fingerprint {core.get('fingerprint') or '?'} (simulator/*.py without the "
             f"sweep, bench and reproduce scripts; now {core_fingerprint()})."
         )
@@ -550,6 +551,8 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
     )
     w("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     disagreements = []
+    agreements = []
+    grid6 = f6.get("grid") or {}
     for e in f6["pressures"]:
         m, p = e["model"], e["paper"] or {}
         cav = []
@@ -568,6 +571,17 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
         else:
             w(f"| {e['pressure_kPa']:g} | 0/{e['designs']} | no design reached it | | | | | | |")
         if m and p:
+            if m["n"] == p["n"]:
+                agreements.append(
+                    f"at {e['pressure_kPa']:g} kPa the best n is {m['n']} in both "
+                    f"(l/w {m['l_over_w']:.2f})"
+                )
+            if abs(m["E_over_mu"] - p["E_over_mu"]) <= 20:
+                agreements.append(
+                    f"at {e['pressure_kPa']:g} kPa the best E/mu_r is {m['E_over_mu']:g} "
+                    f"(E = {m['E_MPa']:g} MPa), the paper's {p['E_over_mu']:g}"
+                    + (" (within one grid step)" if m["E_over_mu"] != p["E_over_mu"] else "")
+                )
             if m["n"] != p["n"]:
                 disagreements.append(
                     f"at {e['pressure_kPa']:g} kPa the model's best n is {m['n']} "
@@ -587,10 +601,17 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
         elif p and not m:
             disagreements.append(f"no design reached {e['pressure_kPa']:g} kPa")
         if m and m["on_grid_edge"]:
+            ns6, Es6 = grid6.get("n") or [], grid6.get("E_MPa") or []
+            axes = []
+            if ns6 and m["n"] in (min(ns6), max(ns6)):
+                axes.append(f"n (n = {m['n']}, l/w {m['l_over_w']:.2f})")
+            if Es6 and m["E_MPa"] in (min(Es6), max(Es6)):
+                axes.append(f"E (E = {m['E_MPa']:g} MPa, E/mu_r {m['E_over_mu']:g})")
             disagreements.append(
                 f"at {e['pressure_kPa']:g} kPa the model's optimum lies on the edge of the "
-                f"grid (n = {m['n']}, E = {m['E_MPa']:g} MPa), the paper's inside it: the model "
-                "has no interior optimum there"
+                f"grid in {' and '.join(axes) or 'one axis'}, the paper's inside it: along "
+                f"{'those axes' if len(axes) > 1 else 'that axis'} the model has no interior "
+                "optimum within the grid"
             )
     w("")
     cons = r.get("fig6_constrained") or []
@@ -666,11 +687,12 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
             reasons = [f"{v} x {k}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1])]
             cells = ", ".join("({}, {:g})".format(f["n"], f["E_MPa"]) for f in e["failed"][:12])
             more = " ..." if len(e["failed"]) > 12 else ""
-            lo = _f(min(lasts) if lasts else None, "g")
-            hi = _f(max(lasts) if lasts else None, "g")
+            lo = _f(min(lasts) if lasts else None, ".3g")
+            hi = _f(max(lasts) if lasts else None, ".3g")
+            span = lo if lo == hi else f"{lo}-{hi}"
             w(
                 f"- {e['pressure_kPa']:g} kPa: {len(e['failed'])} designs did not reach it "
-                f"(n, E MPa: {cells}{more}); last converged {lo}-{hi} kPa; "
+                f"(n, E MPa: {cells}{more}); last converged {span} kPa; "
                 f"reasons: {'; '.join(reasons)}."
             )
     w("")
@@ -691,6 +713,19 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
     w("")
     if not f9["converged"]:
         w(f"**The path stopped at {_f(f9['last_converged_kPa'], 'g')} kPa ({f9['reason']}).**")
+        w("")
+    half = _at(f9, 12.5)
+    if fit["r2"] is not None and half and a25 is not None:
+        w(
+            f"Bending rate: {half / 12.5:.3f} deg/kPa over 0-12.5 kPa, "
+            f"{(a25 - half) / 12.5:.3f} deg/kPa over 12.5-25 kPa "
+            f"({100 * ((a25 - half) / half - 1):+.0f} %): "
+            + (
+                "convex, the rate grows with pressure."
+                if a25 - half > 1.05 * half
+                else "close to linear."
+            )
+        )
         w("")
     if fit["r2"] is not None:
         w(
@@ -801,6 +836,14 @@ def render_markdown(r: dict, out_md: Path, fig_dir: Path) -> str:
     w("")
 
     # ---- disagreements
+    w("## Where the model and the paper agree")
+    w("")
+    if agreements:
+        for a_ in agreements:
+            w(f"- {a_[0].upper()}{a_[1:]}.")
+    else:
+        w("- Nowhere in the Figure 6 optima (n exact, E/mu_r within 20).")
+    w("")
     w("## Where the model and the paper disagree")
     w("")
     if disagreements:
@@ -858,6 +901,11 @@ Why the two can differ, and what is known about it:
   whole cells, so the rubber cannot bulge between beams; the local ballooning the paper
   photographs for 70A (Figure 8) is outside the model. Using every beam node for the tube
   changes the angle by about 20 % (simulator/README.md).
+- **Blocking force.** The model holds the tip's translation completely (its rotation free)
+  and reports the lateral reaction; the paper says only that the tip was "connected to the
+  force sensor". A load cell and fixture that let the tip move, the real rubber's softening
+  at these strains, and leakage or viscoelastic relaxation in the test all lower a measured
+  force; which of these explains the gap is not known.
 - **Linear elastic cells.** The cells are linear elastic (the paper's assumption) although
   Table 1's moduli were fitted up to 5 % strain and the beam strains above are far larger;
   there the model is outside its data.

@@ -484,12 +484,23 @@ def _progress_bar(total, initial, enabled):
     )
 
 
+# One BLAS thread per worker: a path runs faster on one thread than on two (2.5 s against
+# 2.7 s wall, half the CPU), and two workers on two threads each oversubscribe the cores.
+THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    ex = cf.ProcessPoolExecutor(max_workers=nw, mp_context=ctx, initializer=_worker_init)
+    # spawn, not fork: fresh workers read the thread limits below before numpy loads (and
+    # nothing of the parent's threads or locks is inherited).
+    saved = {k: os.environ.get(k) for k in THREAD_VARS}
+    for k in THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    ex = cf.ProcessPoolExecutor(
+        max_workers=nw, mp_context=mp.get_context("spawn"), initializer=_worker_init
+    )
     futures = {}
     try:
         futures = {ex.submit(_task, p, pressures, solve, geo): p for p in todo}
@@ -502,6 +513,12 @@ def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
     except BaseException:
         _stop_pool(ex, futures)
         raise
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     ex.shutdown(wait=True)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from types import SimpleNamespace
 
 
@@ -62,3 +63,22 @@ class CountingSolve:
             raise KeyboardInterrupt
         self.calls.append((int(params["n"]), float(params["E_MPa"])))
         return fake_solve(params, pressures_kPa)
+
+
+def slow_fake_solve(params: dict, pressures_kPa: list[float]):
+    time.sleep(0.15)
+    return fake_solve(params, pressures_kPa)
+
+
+def sleepy_solve(params: dict, pressures_kPa: list[float]):
+    time.sleep(0.3 if int(params["n"]) < 9 else 30.0)  # n >= 9 would take far too long
+    return fake_solve(params, pressures_kPa)
+
+
+def thread_limit_solve(params: dict, pressures_kPa: list[float]):
+    """fake_solve, with the worker's OPENBLAS_NUM_THREADS as its dofs (for a test)."""
+    import os
+
+    res = fake_solve(params, pressures_kPa)
+    res.dofs = int(os.environ.get("OPENBLAS_NUM_THREADS", "0"))
+    return res

@@ -14,7 +14,14 @@ import time
 from pathlib import Path
 
 import pytest
-from _sweep_helpers import CountingSolve, broken_solve, fake_angle, fake_solve
+from _sweep_helpers import (
+    CountingSolve,
+    broken_solve,
+    fake_angle,
+    fake_solve,
+    sleepy_solve,
+    thread_limit_solve,
+)
 
 from simulator import sweep as sw
 
@@ -183,6 +190,16 @@ def test_worker_processes_match_serial(tmp_path):
     assert comparable(rows_of(tmp_path / "p")) == comparable(rows_of(tmp_path / "s"))
 
 
+def test_workers_run_one_blas_thread(tmp_path, monkeypatch):
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    params = sw.grid_params([7, 8], [7])
+    sw.run_sweep(
+        params, [5], tmp_path, workers=2, solve=thread_limit_solve, progress=False, plots=False
+    )
+    assert {r["dofs"] for r in rows_of(tmp_path)} == {"1"}
+    assert "OPENBLAS_NUM_THREADS" not in os.environ  # the parent's environment is restored
+
+
 def test_dask_local_cluster_matches_serial(tmp_path):
     distributed = pytest.importorskip("distributed")
     params = sw.grid_params([7, 8, 9], [6, 7])
@@ -224,11 +241,7 @@ def test_ctrl_c_with_worker_processes_leaves_a_resumable_csv(tmp_path):
         import sys, time
         sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / "tests")!r}]
         from simulator import sweep as sw
-        from _sweep_helpers import fake_solve
-
-        def slow(params, pressures):
-            time.sleep(0.15)
-            return fake_solve(params, pressures)
+        from _sweep_helpers import slow_fake_solve as slow
 
         sw.run_sweep(sw.grid_params(range(6, 13), [4, 5, 6, 7, 8]), [5, 30], {str(tmp_path)!r},
                      workers=2, solve=slow, progress=False, plots=False)
@@ -319,16 +332,11 @@ def test_count_range():
     assert count_range("6,8,10") == [6, 8, 10]
 
 
-def _sleepy(params, pressures):
-    time.sleep(0.3 if int(params["n"]) < 9 else 30.0)  # n >= 9 would take far too long
-    return fake_solve(params, pressures)
-
-
 def test_time_budget_keeps_what_finished_and_resume_completes(tmp_path):
     params = sw.grid_params([7, 8, 9], [6, 7])
     t0 = time.monotonic()
     s = sw.run_sweep(
-        params, [5], tmp_path, workers=2, solve=_sleepy, progress=False, time_budget_s=3.0
+        params, [5], tmp_path, workers=2, solve=sleepy_solve, progress=False, time_budget_s=3.0
     )
     assert time.monotonic() - t0 < 15  # the 30 s designs were ended, not waited for
     assert s.designs_missing == 2 and s.designs_total == 6

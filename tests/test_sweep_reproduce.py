@@ -209,3 +209,11 @@ def test_constrained_optima_respect_the_stretch_limit():
     assert by[1.5]["n"] is None and by[1.5]["of"] == 2
     assert (by[2]["n"], by[2]["E_MPa"], by[2]["admissible"]) == (8, 7.0, 1)
     assert (by[10]["n"], by[10]["angle_deg"]) == (6, 70.0)
+
+
+@needs_core
+@pytest.mark.slow
+def test_bench_one_thread_path_runs_the_real_solver():
+    out = bench.bench_path_one_thread({"n": 12, "E_MPa": 19.46})
+    assert "path_one_thread_error" not in out, out
+    assert out["path_one_thread_wall_s"] > 0 and out["path_one_thread_cpu_s"] > 0

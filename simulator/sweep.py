@@ -523,12 +523,12 @@ def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
 
 
 def _stop_pool(ex, futures) -> None:
-    for f in futures:
-        f.cancel()
     # Running tasks would finish a whole path first: end the workers now (Ctrl-C, budget).
+    # The futures are not cancelled one by one: the pool marks them all broken itself, and
+    # a cancelled one would make its manager thread raise InvalidStateError (Python 3.11).
     for proc in list((getattr(ex, "_processes", None) or {}).values()):
         proc.terminate()
-    ex.shutdown(wait=False, cancel_futures=True)
+    ex.shutdown(wait=False)
 
 
 def _run_dask(todo, pressures, solve, geo, dask, record, deadline=None):

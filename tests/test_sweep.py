@@ -257,6 +257,7 @@ def test_ctrl_c_with_worker_processes_leaves_a_resumable_csv(tmp_path):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=20)
     assert proc.returncode != 0 and "KeyboardInterrupt" in err
+    assert "InvalidStateError" not in err and "Exception in thread" not in err
     written = rows_of(tmp_path)
     assert 3 <= len(written) < 35 * 2
     counter = CountingSolve()

@@ -52,8 +52,34 @@ def test_no_command_prints_help_and_exits_2(capsys):
     assert main([]) == 2
 
 
-@pytest.mark.parametrize("argv", [["materials", "--help"]])
-def test_every_subcommand_has_help(argv):
+def _subcommands():
+    import argparse
+
+    from rig.cli import build_parser
+
+    parser = build_parser()
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sorted(action.choices)
+
+
+def test_the_contract_commands_exist():
+    # ARCHITECTURE.md's command-line contract
+    expected = {"demo", "ramp", "block", "report", "simulate", "sweep", "angle", "firmware"}
+    expected |= {"console", "bench"}
+    assert expected <= set(_subcommands())
+
+
+@pytest.mark.parametrize("command", _subcommands())
+def test_every_subcommand_has_help(command, capsys):
     with pytest.raises(SystemExit) as info:
-        main(argv)
+        main([command, "--help"])
     assert info.value.code == 0
+    assert capsys.readouterr().out.startswith("usage: softbend " + command)
+
+
+@pytest.mark.parametrize("command", ["simulate", "ramp", "block", "angle", "sweep", "report"])
+def test_a_bad_option_value_is_one_line_exit_2(command):
+    code, out, err = run_cli(command, "--no-such-option", "x")
+    assert code == 2
+    assert out == ""
+    assert len(err.strip().splitlines()) == 1

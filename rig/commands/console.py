@@ -8,8 +8,11 @@ boot banners readably. `!` alone sends the real-time vent byte. `quit` or Ctrl-D
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
+
+from rig.errors import BadInput
 
 
 def register(subparsers) -> None:
@@ -49,6 +52,8 @@ def run(args) -> int:
         with out_lock:
             print(text, flush=True)
 
+    if not os.path.exists(args.port):  # a missing device is bad input, like `firmware flash`
+        raise BadInput(f"port {args.port} does not exist (is the Nano plugged in?)")
     link = ValveLink(args.port, args.baud, heartbeat_s=None)
     if not args.quiet_telemetry:
         link.add_telemetry_listener(lambda t: say(format_telemetry(t)))

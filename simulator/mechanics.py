@@ -44,6 +44,17 @@ def _cross(a, b):
     return out
 
 
+def _cross_cf(a, b):
+    """Cross product of component-first arrays (3, ...)."""
+    return np.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _dot_cf(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 # ----------------------------------------------------------------------------- beams
 def _atan_c(u):
     """arctan that is exact under a complex step (first order in the imaginary part)."""
@@ -92,30 +103,53 @@ def beam_energy(x1, x2, A1, A2, p):
     return 0.5 * (N * u + Mt * tw + M1y * t1y + M2y * t2y + M1z * t1z + M2z * t2z)
 
 
-def beam_grad(x1, x2, A1, A2, p):
-    """Gradient (ne, 12) ordered x1, x2, w1, w2 (spins, spatial)."""
-    ln, e1, u, tw, t1y, t1z, t2y, t2z, aux = beam_measures(x1, x2, A1, A2, p["l0"])
-    c1, c2, n1y, n1z, n2y, n2z = aux
+def _beam_grad_cf(x1, x2, A1, A2, p):
+    """beam_grad on component-first arrays: x_i (3, ...), A_i (3, 3, ...) (A[k, j] is
+    component k of director j); returns (12, ...). Same formulas as beam_measures."""
+    d = x2 - x1
+    ln = np.sqrt(_dot_cf(d, d))
+    e1 = d / ln
+    a11, a12, a13 = A1[:, 0], A1[:, 1], A1[:, 2]
+    a21, a22, a23 = A2[:, 0], A2[:, 1], A2[:, 2]
+    u = ln - p["l0"]
+    tw = 0.5 * (_dot_cf(a13, a22) - _dot_cf(a12, a23))
+    c1, c2 = _dot_cf(a11, e1), _dot_cf(a21, e1)
+    n1y, n1z = _dot_cf(a13, e1), -_dot_cf(a12, e1)
+    n2y, n2z = _dot_cf(a23, e1), -_dot_cf(a22, e1)
+    t1y, t1z = _atan_c(n1y / c1), _atan_c(n1z / c1)
+    t2y, t2z = _atan_c(n2y / c2), _atan_c(n2z / c2)
     N, Mt, M1y, M2y, M1z, M2z = beam_forces(p, u, tw, t1y, t1z, t2y, t2z)
-    a11, a12, a13 = A1[..., :, 0], A1[..., :, 1], A1[..., :, 2]
-    a21, a22, a23 = A2[..., :, 0], A2[..., :, 1], A2[..., :, 2]
 
     # M grad(atan(n / c)) = al grad(n) + be grad(c), al = M c / (c^2 + n^2), be = -M n / (...)
     def coef(M, n, c):
         r = M / (c * c + n * n)
-        return (r * c)[..., None], (-r * n)[..., None]
+        return r * c, -r * n
 
     a1y, b1y = coef(M1y, n1y, c1)
     a1z, b1z = coef(M1z, n1z, c1)
     a2y, b2y = coef(M2y, n2y, c2)
     a2z, b2z = coef(M2z, n2z, c2)
+    b1, b2 = b1y + b1z, b2y + b2z
     # d(n)/d(e1) and d(c)/d(e1) are the directors; e1 depends on d through P = (I - e1 e1)/ln
-    v = a1y * a13 - a1z * a12 + (b1y + b1z) * a11 + a2y * a23 - a2z * a22 + (b2y + b2z) * a21
-    gd = N[..., None] * e1 + (v - e1 * _dot(e1, v)[..., None]) / ln[..., None]
-    gt = 0.5 * Mt[..., None] * (_cross(a13, a22) - _cross(a12, a23))
-    gw1 = a1y * _cross(a13, e1) + a1z * _cross(e1, a12) + (b1y + b1z) * _cross(a11, e1) + gt
-    gw2 = a2y * _cross(a23, e1) + a2z * _cross(e1, a22) + (b2y + b2z) * _cross(a21, e1) - gt
-    return np.concatenate([-gd, gd, gw1, gw2], axis=-1)
+    v = a1y * a13 - a1z * a12 + b1 * a11 + a2y * a23 - a2z * a22 + b2 * a21
+    gd = N * e1 + (v - e1 * _dot_cf(e1, v)) / ln
+    gt = 0.5 * Mt * (_cross_cf(a13, a22) - _cross_cf(a12, a23))
+    gw1 = a1y * _cross_cf(a13, e1) + a1z * _cross_cf(e1, a12) + b1 * _cross_cf(a11, e1) + gt
+    gw2 = a2y * _cross_cf(a23, e1) + a2z * _cross_cf(e1, a22) + b2 * _cross_cf(a21, e1) - gt
+    return np.concatenate([-gd, gd, gw1, gw2])
+
+
+def _cf(A):
+    """(..., 3) -> (3, ...) and (..., 3, 3) -> (3, 3, ...)."""
+    if A.ndim >= 2 and A.shape[-2:] == (3, 3):
+        return np.moveaxis(A, (-2, -1), (0, 1))
+    return np.moveaxis(A, -1, 0)
+
+
+def beam_grad(x1, x2, A1, A2, p):
+    """Gradient (ne, 12) ordered x1, x2, w1, w2 (spins, spatial)."""
+    g = _beam_grad_cf(np.moveaxis(x1, -1, 0), np.moveaxis(x2, -1, 0), _cf(A1), _cf(A2), p)
+    return np.moveaxis(g, 0, -1)
 
 
 _SPIN = np.array(
@@ -134,18 +168,19 @@ def beam_hessian(x1, x2, A1, A2, p):
     x2 columns: 9 complex-step directions (x2, w1, w2), evaluated in one batched call."""
     ne = len(x1)
     g0 = beam_grad(x1, x2, A1, A2, p)
-    X1 = np.broadcast_to(x1, (9, ne, 3)).astype(complex)
-    X2 = np.broadcast_to(x2, (9, ne, 3)).astype(complex)
-    B1 = np.broadcast_to(A1, (9, ne, 3, 3)).astype(complex)
-    B2 = np.broadcast_to(A2, (9, ne, 3, 3)).astype(complex)
+    X1 = np.broadcast_to(x1.T[:, None, :], (3, 9, ne)).astype(complex)
+    X2 = np.broadcast_to(x2.T[:, None, :], (3, 9, ne)).astype(complex)
+    A1c, A2c = np.moveaxis(A1, 0, -1), np.moveaxis(A2, 0, -1)  # (3, 3, ne)
+    B1 = np.broadcast_to(A1c[:, :, None, :], (3, 3, 9, ne)).astype(complex)
+    B2 = np.broadcast_to(A2c[:, :, None, :], (3, 3, 9, ne)).astype(complex)
     ih = 1j * H_CS
     for b in range(3):
-        X2[b, :, b] += ih
-        B1[3 + b] += ih * (_SPIN[b] @ A1)
-        B2[6 + b] += ih * (_SPIN[b] @ A2)
-    G = beam_grad(X1, X2, B1, B2, p).imag / H_CS  # (9, ne, 12): G[j, e, i] = d g_i / d q_j
+        X2[b, b] += ih
+        B1[:, :, 3 + b] += ih * np.moveaxis(_SPIN[b] @ A1, 0, -1)
+        B2[:, :, 6 + b] += ih * np.moveaxis(_SPIN[b] @ A2, 0, -1)
+    G = _beam_grad_cf(X1, X2, B1, B2, p).imag / H_CS  # (12, 9, ne): G[i, j, e] = d g_i / d q_j
     H = np.empty((ne, 12, 12))
-    H[:, :, 3:] = np.transpose(G, (1, 2, 0))
+    H[:, :, 3:] = np.transpose(G, (2, 0, 1))
     H[:, :, :3] = -H[:, :, 3:6]
     H = 0.5 * (H + np.swapaxes(H, 1, 2))
     return beam_energy(x1, x2, A1, A2, p), g0, H
@@ -246,28 +281,35 @@ def _atan(u):
     return np.arctan(u)
 
 
-def hinge_grad(x0, x1, x2, x3, p):
+def _hinge_grad_cf(x0, x1, x2, x3, p):
+    """hinge_grad on component-first arrays: x_i (3, ...), returns (12, ...).
+
+    (Contiguous components: the complex-step Hessian's batched call is cheaper so.)"""
     e = x1 - x0
-    ee = _dot(e, e)
+    ee = _dot_cf(e, e)
     L = np.sqrt(ee)
     d2, d3 = x2 - x0, x3 - x0
-    nA = _cross(e, d2)
-    nB = _cross(d3, e)
-    nA2, nB2 = _dot(nA, nA), _dot(nB, nB)
+    nA = _cross_cf(e, d2)
+    nB = _cross_cf(d3, e)
+    nA2, nB2 = _dot_cf(nA, nA), _dot_cf(nB, nB)
     nn = np.sqrt(nA2 * nB2)
-    cos = _dot(nA, nB) / nn
-    sin = _dot(_cross(nA, nB), e) / (L * nn)
+    cos = _dot_cf(nA, nB) / nn
+    sin = _dot_cf(_cross_cf(nA, nB), e) / (L * nn)
     th = 2.0 * _atan(sin / (1.0 + cos))
-    uA = nA / nA2[..., None]
-    uB = nB / nB2[..., None]
+    uA = nA / nA2
+    uB = nB / nB2
     # projections on the edge: (x2 - x1).e = d2.e - e.e, (x2 - x0).e = d2.e
-    pa, pb = _dot(d2, e) / L, _dot(d3, e) / L
-    g2 = -L[..., None] * uA
-    g3 = -L[..., None] * uB
-    g0 = -((pa - L)[..., None] * uA + (pb - L)[..., None] * uB)
-    g1 = pa[..., None] * uA + pb[..., None] * uB
-    f = (2.0 * p["k"] * (th - p["theta0"]))[..., None]
-    return np.concatenate([f * g0, f * g1, f * g2, f * g3], axis=-1)
+    pa, pb = _dot_cf(d2, e) / L, _dot_cf(d3, e) / L
+    f = 2.0 * p["k"] * (th - p["theta0"])
+    fL = f * L
+    g0 = -f * ((pa - L) * uA + (pb - L) * uB)
+    g1 = f * (pa * uA + pb * uB)
+    return np.concatenate([g0, g1, -fL * uA, -fL * uB])
+
+
+def hinge_grad(x0, x1, x2, x3, p):
+    g = _hinge_grad_cf(*(np.moveaxis(x, -1, 0) for x in (x0, x1, x2, x3)), p)
+    return np.moveaxis(g, 0, -1)
 
 
 # ----------------------------------------------------------------------------- volume
@@ -288,16 +330,28 @@ def point_hessian(grad_fn, xs, p, translation_invariant: bool = False):
     ne = len(xs[0])
     nd = 3 * nn
     nc = nd - 3 if translation_invariant else nd
-    Y = [np.broadcast_to(x, (nc, ne, 3)).astype(complex) for x in xs]
-    for j in range(nc):
-        a, b = divmod(j, 3)
-        Y[a][j, :, b] += 1j * H_CS
-    G = grad_fn(*Y, p).imag / H_CS  # (nc, ne, nd)
     H = np.empty((ne, nd, nd))
-    H[:, :, :nc] = np.transpose(G, (1, 2, 0))
+    cf = _COMPONENT_FIRST.get(grad_fn)
+    if cf is not None:
+        Y = [np.broadcast_to(x.T[:, None, :], (3, nc, ne)).astype(complex) for x in xs]
+        for j in range(nc):
+            a, b = divmod(j, 3)
+            Y[a][b, j, :] += 1j * H_CS
+        G = cf(*Y, p).imag / H_CS  # (nd, nc, ne): G[i, j, e] = d g_i / d q_j
+        H[:, :, :nc] = np.transpose(G, (2, 0, 1))
+    else:
+        Y = [np.broadcast_to(x, (nc, ne, 3)).astype(complex) for x in xs]
+        for j in range(nc):
+            a, b = divmod(j, 3)
+            Y[a][j, :, b] += 1j * H_CS
+        G = grad_fn(*Y, p).imag / H_CS  # (nc, ne, nd)
+        H[:, :, :nc] = np.transpose(G, (1, 2, 0))
     if translation_invariant:
         H[:, :, nc:] = -H[:, :, :nc].reshape(ne, nd, nn - 1, 3).sum(axis=2)
     return 0.5 * (H + np.swapaxes(H, 1, 2))
+
+
+_COMPONENT_FIRST = {hinge_grad: _hinge_grad_cf}
 
 
 # ----------------------------------------------------------------------------- rotations

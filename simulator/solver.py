@@ -26,14 +26,42 @@ class SolveFailed(RuntimeError):
     pass
 
 
-def factorize(K):
-    """Sparse LU of the symmetric tangent (symmetric ordering, diagonal pivots first)."""
-    return spla.splu(
-        K,
-        permc_spec="MMD_AT_PLUS_A",
-        diag_pivot_thresh=0.01,
-        options={"SymmetricMode": True},
+def factorize(K, perm: np.ndarray | None = None):
+    """Sparse LU of the symmetric tangent (symmetric ordering, diagonal pivots first).
+
+    Without `perm` SuperLU orders the matrix itself (minimum degree on A^T + A); with
+    `perm` (a fill-reducing symmetric permutation of the same pattern, e.g. the column
+    order of an earlier factorisation) the ordering step is skipped."""
+    if perm is None:
+        return spla.splu(
+            K,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.01,
+            options={"SymmetricMode": True},
+        )
+    Kp = K[:, perm][perm, :]
+    return _PermutedLU(
+        spla.splu(
+            Kp,
+            permc_spec="NATURAL",
+            diag_pivot_thresh=0.01,
+            options={"SymmetricMode": True},
+        ),
+        perm,
     )
+
+
+class _PermutedLU:
+    """The LU of P^T K P solving K x = b."""
+
+    def __init__(self, lu, perm: np.ndarray) -> None:
+        self.lu = lu
+        self.perm = perm
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        x = np.empty_like(b)
+        x[self.perm] = self.lu.solve(b[self.perm])
+        return x
 
 
 @dataclass
@@ -127,6 +155,7 @@ class Problem:
         self._pat_indptr = np.searchsorted(self._pat_rows, np.arange(self.nfull + 1))
         self.n_iterations = 0
         self.n_factorizations = 0
+        self._perm = None  # the fill-reducing order of the tangent, found once (fixed pattern)
 
     # ------------------------------------------------------------------ state
     def reference(self) -> State:
@@ -245,6 +274,29 @@ class Problem:
             K = K + sp.csc_matrix((Gm.ravel(), (np.repeat(cr, 3), np.tile(cr, 3))), shape=K.shape)
         return g, K
 
+    def _ordering(self, s: State, g: np.ndarray) -> np.ndarray:
+        """The fill-reducing order of the tangent's structural pattern, found once.
+
+        SuperLU's own choice (minimum degree on A^T + A) for the full pattern: every
+        entry the element families and the cap transformation can fill, so that entries
+        that happen to vanish (the reference state) do not spoil it."""
+        if self._perm is None:
+            gfull = np.zeros(self.nfull)
+            T, G = self._transform(s, gfull)
+            T.data[:] = 1.0
+            Kf = sp.csr_matrix(
+                (np.ones(self._nnz), self._pat_cols, self._pat_indptr), shape=(self.nfull,) * 2
+            )
+            Ks = (T.T @ Kf @ T).tocsc()
+            if G is not None:
+                cr = G[0]
+                Ks = Ks + sp.csc_matrix(
+                    (np.ones(9), (np.repeat(cr, 3), np.tile(cr, 3))), shape=Ks.shape
+                )
+            Ks = Ks + sp.identity(self.nred, format="csc") * (1.0 + abs(Ks).sum(axis=1).max())
+            self._perm = np.argsort(factorize(Ks).perm_c)
+        return self._perm
+
     def reaction(self, s: State, load: float, nodes_dofs: np.ndarray) -> np.ndarray:
         """Generalised forces (gradient of the potential) at given full DOFs."""
         gfull, _ = self._full(s, load, with_hessian=False)
@@ -309,7 +361,7 @@ class Problem:
             if not reuse:
                 g, K = self.assemble(s, load)
                 try:
-                    lu = factorize(K)
+                    lu = factorize(K, self._ordering(s, g))
                 except RuntimeError as exc:
                     return s, False, it, f"singular tangent ({exc})"
                 self.n_factorizations += 1
@@ -384,8 +436,10 @@ def continuation(
 ) -> Continuation:
     """Load control with adaptive steps, landing exactly on each target.
 
-    Steps grow after quick convergence and shrink on failure; the step after two converged
-    ones starts from a secant predictor. When the step falls below dp_min the path stops:
+    Steps grow after quick convergence and shrink on failure; a step starts from a
+    predictor: the secant through the last two converged states, from the third converged
+    step on the quadratic through the last three (Newton's divided differences of the
+    increments, spins included). When the step falls below dp_min the path stops:
     a limit point (the response rate d|x|/dp has grown tenfold, or the tangent's lowest
     eigenvalue has nearly vanished) or a failed solve, said in `reason`."""
     t0 = time.perf_counter()
@@ -403,6 +457,7 @@ def continuation(
         ti += 1
     fail_msg = None
     prev: tuple[float, State] | None = None
+    prev_d: tuple[float, np.ndarray] | None = None  # (load step, increment) before prev
     rates: list[float] = []
     first_loaded: tuple[float, State] | None = None
     while ti < len(targets):
@@ -411,13 +466,20 @@ def continuation(
         if nxt - trial < 0.05 * dp:
             trial = nxt
         guess = s
-        if prev is not None:  # secant predictor from the last two converged states
-            r = (trial - load) / (load - prev[0])
-            guess = problem.apply(s, problem.secant(prev[1], s), r)
+        if prev is not None:  # predictor: extrapolate the last two (three) converged states
+            h0 = load - prev[0]
+            d0 = problem.secant(prev[1], s) / h0
+            inc = (trial - load) * d0
+            if prev_d is not None:  # quadratic through the last three
+                h1, d1 = prev_d
+                inc = inc + (trial - load) * (trial - prev[0]) * (d0 - d1) / (h0 + h1)
+            guess = problem.apply(s, inc)
         t, ok, its, msg = problem.newton(guess, trial, maxit=maxit)
         it_total += its
         if ok:
             rates.append(float(np.linalg.norm(t.x - s.x)) / (trial - load))
+            if prev is not None:
+                prev_d = (load - prev[0], problem.secant(prev[1], s) / (load - prev[0]))
             prev = (load, s)
             s, load = t, trial
             if first_loaded is None:

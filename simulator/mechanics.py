@@ -321,11 +321,24 @@ def volume_grad(x1, x2, x3, p):
     return np.concatenate([_cross(x2, x3), _cross(x3, x1), _cross(x1, x2)], axis=-1) / 6.0
 
 
+def volume_hessian(x1, x2, x3):
+    """The (constant-structure) Hessian of volume_energy: skew blocks, (ne, 9, 9)."""
+    H = np.zeros((len(x1), 9, 9))
+    for i, j, x, sg in ((0, 1, x3, -1), (0, 2, x2, 1), (1, 2, x1, -1)):
+        S = (sg / 6.0) * skew(x)
+        H[:, 3 * i : 3 * i + 3, 3 * j : 3 * j + 3] = S
+        H[:, 3 * j : 3 * j + 3, 3 * i : 3 * i + 3] = -S
+    return H
+
+
 def point_hessian(grad_fn, xs, p, translation_invariant: bool = False):
     """Complex-step Hessian of a position-only family: xs is a list of (ne, 3) arrays.
 
     The directions are evaluated in one batched call. For a translation-invariant energy
-    the last node's columns are minus the sum of the others' (3 directions fewer)."""
+    the last node's columns are minus the sum of the others' (3 directions fewer). The
+    volume's Hessian is bilinear and is written out (volume_hessian)."""
+    if grad_fn is volume_grad:
+        return volume_hessian(*xs)
     nn = len(xs)
     ne = len(xs[0])
     nd = 3 * nn

@@ -274,28 +274,32 @@ class Problem:
             K = K + sp.csc_matrix((Gm.ravel(), (np.repeat(cr, 3), np.tile(cr, 3))), shape=K.shape)
         return g, K
 
-    def _ordering(self, s: State, g: np.ndarray) -> np.ndarray:
-        """The fill-reducing order of the tangent's structural pattern, found once.
+    def _factorize(self, K, s: State):
+        """LU of the tangent; the fill-reducing order is found once (the pattern is fixed).
 
-        SuperLU's own choice (minimum degree on A^T + A) for the full pattern: every
-        entry the element families and the cap transformation can fill, so that entries
-        that happen to vanish (the reference state) do not spoil it."""
-        if self._perm is None:
-            gfull = np.zeros(self.nfull)
-            T, G = self._transform(s, gfull)
-            T.data[:] = 1.0
-            Kf = sp.csr_matrix(
-                (np.ones(self._nnz), self._pat_cols, self._pat_indptr), shape=(self.nfull,) * 2
-            )
-            Ks = (T.T @ Kf @ T).tocsc()
-            if G is not None:
-                cr = G[0]
-                Ks = Ks + sp.csc_matrix(
-                    (np.ones(9), (np.repeat(cr, 3), np.tile(cr, 3))), shape=Ks.shape
-                )
-            Ks = Ks + sp.identity(self.nred, format="csc") * (1.0 + abs(Ks).sum(axis=1).max())
-            self._perm = np.argsort(factorize(Ks).perm_c)
-        return self._perm
+        The first factorisation lets SuperLU order (minimum degree on A^T + A) the full
+        structural pattern: every entry the element families and the cap transformation
+        can fill, kept as explicit zeros where they happen to vanish (the reference
+        state), so that the order suits every later tangent, which reuse it."""
+        if self._perm is not None:
+            return factorize(K, self._perm)
+        T, G = self._transform(s, np.zeros(self.nfull))
+        T.data[:] = 1.0
+        Kf = sp.csr_matrix(
+            (np.ones(self._nnz), self._pat_cols, self._pat_indptr), shape=(self.nfull,) * 2
+        )
+        Ks = (T.T @ Kf @ T).tocoo()
+        rows, cols = [Ks.row], [Ks.col]
+        if G is not None:
+            cr = G[0]
+            rows.append(np.repeat(cr, 3))
+            cols.append(np.tile(cr, 3))
+        Kc = K.tocoo()
+        rows, cols = np.concatenate([Kc.row] + rows), np.concatenate([Kc.col] + cols)
+        vals = np.concatenate([Kc.data, np.zeros(len(rows) - Kc.nnz)])
+        lu = factorize(sp.csc_matrix((vals, (rows, cols)), shape=K.shape))
+        self._perm = np.argsort(lu.perm_c)
+        return lu
 
     def reaction(self, s: State, load: float, nodes_dofs: np.ndarray) -> np.ndarray:
         """Generalised forces (gradient of the potential) at given full DOFs."""
@@ -361,7 +365,7 @@ class Problem:
             if not reuse:
                 g, K = self.assemble(s, load)
                 try:
-                    lu = factorize(K, self._ordering(s, g))
+                    lu = self._factorize(K, s)
                 except RuntimeError as exc:
                     return s, False, it, f"singular tangent ({exc})"
                 self.n_factorizations += 1

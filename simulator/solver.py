@@ -26,12 +26,13 @@ class SolveFailed(RuntimeError):
     pass
 
 
-def factorize(K, perm: np.ndarray | None = None):
+def factorize(K, perm: np.ndarray | None = None, permuted: bool = False):
     """Sparse LU of the symmetric tangent (symmetric ordering, diagonal pivots first).
 
     Without `perm` SuperLU orders the matrix itself (minimum degree on A^T + A); with
     `perm` (a fill-reducing symmetric permutation of the same pattern, e.g. the column
-    order of an earlier factorisation) the ordering step is skipped."""
+    order of an earlier factorisation) the ordering step is skipped; `permuted`: K is
+    P^T K P already."""
     if perm is None:
         return spla.splu(
             K,
@@ -39,7 +40,7 @@ def factorize(K, perm: np.ndarray | None = None):
             diag_pivot_thresh=0.01,
             options={"SymmetricMode": True},
         )
-    Kp = K[:, perm][perm, :]
+    Kp = K if permuted else K[:, perm][perm, :]
     return _PermutedLU(
         spla.splu(
             Kp,
@@ -156,6 +157,7 @@ class Problem:
         self.n_iterations = 0
         self.n_factorizations = 0
         self._perm = None  # the fill-reducing order of the tangent, found once (fixed pattern)
+        self._perm_map = None  # (indptr, indices) of K, and P^T K P's data map, indices, indptr
 
     # ------------------------------------------------------------------ state
     def reference(self) -> State:
@@ -282,7 +284,7 @@ class Problem:
         can fill, kept as explicit zeros where they happen to vanish (the reference
         state), so that the order suits every later tangent, which reuse it."""
         if self._perm is not None:
-            return factorize(K, self._perm)
+            return factorize(self._permuted(K), self._perm, permuted=True)
         T, G = self._transform(s, np.zeros(self.nfull))
         T.data[:] = 1.0
         Kf = sp.csr_matrix(
@@ -300,6 +302,25 @@ class Problem:
         lu = factorize(sp.csc_matrix((vals, (rows, cols)), shape=K.shape))
         self._perm = np.argsort(lu.perm_c)
         return lu
+
+    def _permuted(self, K):
+        """P^T K P (CSC, sorted) for the fixed order; a gather of K's data when K has the
+        pattern seen before (the usual case), else by indexing."""
+        pm = self._perm_map
+        if (
+            pm is not None
+            and K.nnz == len(pm[2])
+            and np.array_equal(K.indptr, pm[0])
+            and np.array_equal(K.indices, pm[1])
+        ):
+            return sp.csc_matrix((K.data[pm[2]], pm[3], pm[4]), shape=K.shape)
+        q = self._perm  # (assemble's K has no duplicate entries; its indices may be unsorted)
+        Ki = sp.csc_matrix((np.arange(1.0, K.nnz + 1.0), K.indices, K.indptr), shape=K.shape)
+        Kp = Ki[:, q][q, :]
+        Kp.sort_indices()
+        dmap = Kp.data.astype(np.int64) - 1
+        self._perm_map = (K.indptr.copy(), K.indices.copy(), dmap, Kp.indices, Kp.indptr)
+        return sp.csc_matrix((K.data[dmap], Kp.indices, Kp.indptr), shape=K.shape)
 
     def reaction(self, s: State, load: float, nodes_dofs: np.ndarray) -> np.ndarray:
         """Generalised forces (gradient of the potential) at given full DOFs."""

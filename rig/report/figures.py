@@ -172,16 +172,8 @@ def angle_vs_pressure(
             label=f"linear fit {row['slope_deg_per_kPa']:.2f} deg/kPa, R^2 {row['r2']:.3f}",
         )
     if row.get("paper_prototype"):
-        ax.plot(
-            [PAPER["max_angle_pressure_kPa"]],
-            [PAPER["max_angle_deg"]],
-            "*",
-            ms=12,
-            color="#ff7f0e",
-            mec="k",
-            mew=0.5,
-            ls="none",
-            label="paper: 34 deg at 25 kPa",
+        _paper_star(
+            ax, PAPER["max_angle_pressure_kPa"], PAPER["max_angle_deg"], "paper: 34 deg at 25 kPa"
         )
     if not len(valid):
         ax.text(
@@ -301,17 +293,7 @@ def force_vs_pressure(
         p, F = zip(*sorted(pred.force))
         ax.plot(p, F, "-", color=SIM, lw=1.6, label="simulator")
     if row.get("paper_prototype"):
-        ax.plot(
-            [25],
-            [PAPER["max_force_N"]],
-            "*",
-            ms=12,
-            color="#ff7f0e",
-            mec="k",
-            mew=0.5,
-            ls="none",
-            label="paper: 1.3 N at 25 kPa",
-        )
+        _paper_star(ax, 25, PAPER["max_force_N"], "paper: 1.3 N at 25 kPa")
     ax.set_xlabel(pressure_label(row["pressure_source"]))
     ax.set_ylabel("blocking force (N)")
     ax.set_title(f"Blocking force vs pressure - {run.run_id}")
@@ -450,3 +432,8 @@ def overlay(
         "prediction (dotted, same colour), and the blocking forces."
     )
     return _render(fig, name, "All runs overlaid", caption)
+
+
+def _paper_star(ax, x, y, label: str) -> None:
+    """The paper's published number as one star on a figure."""
+    ax.plot([x], [y], "*", ms=12, color="#ff7f0e", mec="k", mew=0.5, ls="none", label=label)

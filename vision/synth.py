@@ -644,12 +644,7 @@ def render_frame(
             base_visible = False
 
     # camera effects ----------------------------------------------------------------------
-    img = ideal
-    if np.any(camera.dist_coeffs() != 0):
-        mx, my = _distortion_maps(camera)
-        img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    if blur_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    img = _lens_and_blur(ideal, camera, blur_px)
     if motion_blur_px > 1:
         k = int(math.ceil(motion_blur_px)) | 1
         ker = np.zeros((k, k), np.float32)
@@ -669,10 +664,7 @@ def render_frame(
         direction = math.pi / 8 * int(rng.integers(0, 16))
         img = cv2.multiply(img, _gain_map(h, w, light_gradient, direction), dtype=cv2.CV_8U)
     if noise > 0:
-        bank = _noise_bank(h, w)
-        oy, ox = (int(v) for v in rng.integers(0, 64, 2))
-        nz = (bank[oy : oy + h, ox : ox + w] * float(noise)).astype(np.int16)
-        img = cv2.add(img, nz, dtype=cv2.CV_8U)
+        img = _add_noise(img, rng, noise)
     if color:
         img = cv2.merge(
             [img, cv2.convertScaleAbs(img, alpha=0.97), cv2.convertScaleAbs(img, alpha=0.93)]
@@ -806,16 +798,26 @@ def render_board(
         np.full((th, tw), 255, np.uint8), hmat, (camera.width, camera.height)
     )
     ideal = np.where(cover > 127, warped, ideal).astype(np.uint8)
-    img = ideal
+    img = _lens_and_blur(ideal, camera, blur_px)
+    if noise > 0:
+        img = _add_noise(img, np.random.default_rng(seed), noise)
+    return img
+
+
+def _lens_and_blur(img: np.ndarray, camera, blur_px: float) -> np.ndarray:
+    """The lens: distortion (when the camera has any), then optical blur."""
     if np.any(camera.dist_coeffs() != 0):
         mx, my = _distortion_maps(camera)
         img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_px)
-    if noise > 0:
-        rng = np.random.default_rng(seed)
-        bank = _noise_bank(camera.height, camera.width)
-        oy, ox = (int(v) for v in rng.integers(0, 64, 2))
-        nz = (bank[oy : oy + camera.height, ox : ox + camera.width] * float(noise)).astype(np.int16)
-        img = cv2.add(img, nz, dtype=cv2.CV_8U)
     return img
+
+
+def _add_noise(img: np.ndarray, rng, noise: float) -> np.ndarray:
+    """Sensor noise of `noise` grey levels, cut from a precomputed bank at a random offset."""
+    h, w = img.shape[:2]
+    bank = _noise_bank(h, w)
+    oy, ox = (int(v) for v in rng.integers(0, 64, 2))
+    nz = (bank[oy : oy + h, ox : ox + w] * float(noise)).astype(np.int16)
+    return cv2.add(img, nz, dtype=cv2.CV_8U)

@@ -17,12 +17,10 @@ the firmware's watchdog saw as well.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from dataclasses import dataclass
 
-WORKER_NICE = 10  # camera, vision, plotting threads: below the link and the sampling loop
 STALL_S = 0.25  # a gap this long is a stall: half the firmware's 500 ms host watchdog
 WATCH_PERIOD_S = 0.02
 
@@ -110,20 +108,3 @@ def firmware_fault_reason(faults, preceded_by: str | None = None) -> str:
     """The manifest's reason when the firmware latched a fault (and vented)."""
     text = f"firmware vented: {fault_words(faults)}"
     return text + (f" ({preceded_by})" if preceded_by else "")
-
-
-def lower_thread_priority(nice: int = WORKER_NICE) -> bool:
-    """Make the calling thread yield the CPU to the host's other threads under load.
-
-    Linux keeps a nice value per thread; raising it needs no privilege. The link's reader
-    and heartbeat threads and the sampling loop stay at the process's priority, so a
-    loaded machine takes its CPU from frame rendering and vision first. (Most of that work
-    is in numpy and OpenCV, which release the GIL, so the priority is what counts.)"""
-    try:
-        tid = threading.get_native_id()
-        now = os.getpriority(os.PRIO_PROCESS, tid)
-        if now < nice:
-            os.setpriority(os.PRIO_PROCESS, tid, nice)
-        return True
-    except (AttributeError, OSError):
-        return False

@@ -27,7 +27,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
-from rig.host_health import StallWatch, firmware_fault_reason, lower_thread_priority
+from rig.host_health import StallWatch, firmware_fault_reason
 from rig.plans import Plan, Step
 from rig.runs import RunWriter
 from rig.safety import Abort, check_sample, classify_exception, wait_for_devices
@@ -332,7 +332,9 @@ class Runner:
         box: dict = {}
 
         def work():
-            lower_thread_priority()  # the link's and the sampler's threads come first
+            # at the process's own priority: a thread niced down here held the interpreter
+            # lock while descheduled under load, and the sampler waited behind it (the
+            # link itself is in its own process, rig.link.process)
             try:
                 frame = self.rig.camera.grab()
                 box["t_s"] = self.writer.elapsed_s()
@@ -555,7 +557,8 @@ class Runner:
         self.event(
             "WARNING",
             f"{stall.describe()}: no thread of the host ran (machine load, SIGSTOP or one "
-            "long call); the firmware's host watchdog trips after 0.5 s",
+            f"long call); the link process heartbeats on for its {LEASE_S:g} s lease, then "
+            "the firmware's host watchdog vents after 0.5 s",
         )
 
     def _bad_calibrator_line(self, line: bytes) -> None:

@@ -1,7 +1,8 @@
 """The virtual rig: the default when no rig config is given.
 
 - firmware: the real firmware in simavr when its toolchain is there, else the emulator
-  (rig.link.backend.start_backend), talked to through rig.link.link.ValveLink over its pty
+  (rig.link.backend.start_backend), talked to through the link process
+  (rig.link.process.LinkProcess, a ValveLink in a process of its own) over its pty
 - valve: an SMC ITV2050 model (first-order lag, 0.005 MPa minimum set pressure, hysteresis
   and linearity errors of the datasheet's order) that reads the PWM duty the firmware
   drives (backend.pwm_duty()) and feeds its monitor output back to A0
@@ -219,8 +220,12 @@ class VirtualRig:
         use_centerline: bool = False,
         specimen=None,
         rubber: bool = True,
+        link: str = "process",
     ):
+        if link not in ("process", "thread"):
+            raise ValueError(f"link must be 'process' or 'thread', not {link!r}")
         self.backend_kind = backend
+        self.link_kind = link  # "process": rig.link.process.LinkProcess (runs); "thread": in here
         self.blocked = blocked
         self.seed = seed
         self.itv = ITV2050Model(valve_params, seed=seed)
@@ -290,6 +295,7 @@ class VirtualRig:
         from rig.link import hardware
         from rig.link.backend import start_backend
         from rig.link.link import ValveLink
+        from rig.link.process import LinkProcess
 
         if self.backend_kind == "twin":
             self.valve = SimValve(self.itv)
@@ -299,7 +305,8 @@ class VirtualRig:
         self.backend = start_backend(self.backend_kind)
         self.hardware = hardware
         self._bridge_once()  # the monitor reads 0 kPa before the link opens
-        self.link = ValveLink(self.backend.port)
+        opener = LinkProcess if self.link_kind == "process" else ValveLink
+        self.link = opener(self.backend.port)
         self.valve, self.firmware, self.calibration = valve_over_link(self.link)
 
     def _duty_kPa(self, duty: float) -> float:

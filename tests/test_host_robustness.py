@@ -51,34 +51,63 @@ def _wait_armed(tmp_path, proc, timeout_s=60.0) -> Path:
     raise AssertionError("the run did not arm")
 
 
+def _stop_host_for(proc, seconds: float) -> None:
+    os.kill(proc.pid, signal.SIGSTOP)
+    time.sleep(seconds)
+    os.kill(proc.pid, signal.SIGCONT)
+
+
 @pytest.mark.simavr
-def test_a_stopped_host_ends_with_the_firmware_watchdog_and_the_stall(tmp_path):
-    """The issue's reproduction: kill -STOP the host for 1.2 s mid-ramp, then -CONT."""
+def test_a_host_stopped_shorter_than_its_lease_rides_it_out_and_records_the_stall(tmp_path):
+    """The issue's reproduction: kill -STOP the host for 1.2 s mid-ramp, then -CONT. The
+    link is a process of its own (rig.link.process) and heartbeats through the 2 s lease:
+    the firmware does not vent, the run completes, and the stall is recorded."""
     _toolchain()
     proc = _start_ramp(tmp_path, "--peak", "20", "--step", "2.5", "--dwell", "2", "--no-frames")
     try:
         run_dir = _wait_armed(tmp_path, proc)
         time.sleep(4.0)
-        os.kill(proc.pid, signal.SIGSTOP)
-        time.sleep(1.2)
-        os.kill(proc.pid, signal.SIGCONT)
+        _stop_host_for(proc, 1.2)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    run = read_run(run_dir)
+    assert run.manifest["status"] == "complete"
+    stalls = [e for e in run.events if "host stalled" in e and "WARNING" in e]
+    assert stalls, run.events
+    m = re.search(r"host stalled (\d+\.\d) s", stalls[0])
+    assert 1.1 <= float(m.group(1)) <= 3.0, stalls
+    assert run.manifest["summary"]["host_stalls"] >= 1
+    faults = run.samples["faults"].fillna("")
+    assert not faults.str.contains("host-watchdog").any()
+
+
+@pytest.mark.simavr
+def test_a_host_stopped_past_its_lease_is_vented_by_the_firmware_and_the_stall_named(tmp_path):
+    """Stopped longer than the lease (2 s) plus the firmware's watchdog (0.5 s): the link
+    process stops its heartbeats, the firmware vents by itself, and the reason names both."""
+    _toolchain()
+    proc = _start_ramp(tmp_path, "--peak", "20", "--step", "2.5", "--dwell", "2", "--no-frames")
+    try:
+        run_dir = _wait_armed(tmp_path, proc)
+        time.sleep(4.0)
+        _stop_host_for(proc, 3.5)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 1, err
-    doc = json.loads(out)
-    reason = doc["reason"]
-    # the stall measured from outside is 1.2 s plus scheduling: between 1.1 and 3 s
+    reason = json.loads(out)["reason"]
     m = re.fullmatch(r"firmware vented: host watchdog \(host stalled (\d+\.\d) s at t=[\d.]+ s\)",
                      reason)  # fmt: skip
     assert m, reason
-    assert 1.1 <= float(m.group(1)) <= 3.0, reason
+    assert 3.3 <= float(m.group(1)) <= 6.0, reason
     run = read_run(run_dir)
     assert run.manifest["reason"] == reason
-    assert any("host stalled" in e and "WARNING" in e for e in run.events)
-    assert run.manifest["summary"]["host_stalls"] >= 1
     assert run.manifest["vented"] is True
     assert "unknown" not in str(run.manifest["final"]["valve_state"])
 

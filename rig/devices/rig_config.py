@@ -33,13 +33,14 @@ class HardwareRig:
 
     def _open(self) -> None:
         from rig.devices.valve import valve_over_link
-        from rig.link.link import ValveLink
+        from rig.link.process import LinkProcess
         from rig.rigfile import get
 
         c = self.config
         if "port" not in c.get("valve", {}):
             raise BadInput(f"rig config {self.path}: [valve] port is required")
-        self.link = ValveLink(c["valve"]["port"], baud=get(c, "valve", "baud"))
+        # the link in a process of its own: nothing the host does can starve its heartbeat
+        self.link = LinkProcess(c["valve"]["port"], baud=get(c, "valve", "baud"))
         self.valve, self.firmware, self.calibration = valve_over_link(self.link)
         if "calibrator" in c:
             from rig.devices.calibrator import PressureCalibrator

@@ -66,7 +66,9 @@ class Valve:
 
     def _on_telemetry(self, tel) -> None:
         st = ValveState(
-            t=time.monotonic(),
+            # when the link read it (the link process's clock is this one: CLOCK_MONOTONIC);
+            # not when it reached this thread, which may be late on a busy host
+            t=getattr(tel, "t_host_s", 0.0) or time.monotonic(),
             command_counts=getattr(tel, "command_counts", None),
             monitor_kPa=getattr(tel, "monitor_kPa", None),
             monitor_counts=getattr(tel, "monitor_counts", None),

@@ -56,9 +56,13 @@ class DeviceError(LinkError):
 
     def __init__(self, reply: Reply, request: str):
         super().__init__(f"device refused {request!r}: ERR {reply.code} {reply.reason}")
+        self.request = request
         self.code = reply.code
         self.reason = reply.reason
         self.reply = reply
+
+    def __reduce__(self):  # pickled by rig.link.process, which hands it to the host
+        return (type(self), (self.reply, self.request))
 
 
 def _is_pty(port: str) -> bool:

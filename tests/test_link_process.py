@@ -1,0 +1,178 @@
+"""rig.link.process.LinkProcess: the ValveLink in a process of its own, tried as a hostile
+host would: a host that holds the interpreter lock, a host killed with -9, a link process
+killed with -9, a terminal's Ctrl-C."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from rig.link.link import DeviceError, LinkError, ValveLink
+from rig.link.process import LinkProcess
+
+
+def _simavr():
+    from rig.link.backend import start_backend, toolchain_missing
+
+    missing = toolchain_missing()
+    if missing:
+        pytest.skip(f"simavr toolchain missing: {missing}")
+    return start_backend("simavr")
+
+
+def _backend(kind):
+    from rig.link.backend import start_backend
+
+    return _simavr() if kind == "simavr" else start_backend("emulator")
+
+
+def _until(pred, timeout_s: float, period_s: float = 0.01):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(period_s)
+    return pred()
+
+
+BACKENDS = ["emulator", pytest.param("simavr", marks=pytest.mark.simavr)]
+
+
+@pytest.mark.parametrize("kind", BACKENDS)
+def test_the_link_process_speaks_the_valvelinks_api(kind):
+    backend = _backend(kind)
+    try:
+        with LinkProcess(backend.port) as link:
+            assert link.identify["device"] and link.identify["watchdog_ms"] == 500
+            assert link.pid != os.getpid() and link.alive
+            seen = []
+            link.add_telemetry_listener(seen.append)
+            assert link.set_stream_hz(50) == 50
+            link.arm()
+            assert link.set_pressure_kPa(10.0) > 0
+            assert _until(lambda: len(seen) >= 20, 5.0)
+            # stamped when the link process read them, in this process's monotonic clock
+            stamps = [t.t_host_s for t in seen]
+            assert stamps == sorted(stamps) and 0 < time.monotonic() - stamps[-1] < 1.0
+            assert link.status()["state"] == "ARMED"
+            with pytest.raises(LinkError, match="outside 0..30"):
+                link.set_pressure_kPa(40.0)  # refused before it is sent, as ValveLink does
+            with pytest.raises(DeviceError) as err:
+                link.request("ZAP")  # the firmware's ERR comes back as the same exception
+            assert err.value.code == 4 and err.value.reply.ok is False
+            assert link.stats["telemetry_received"] >= 20
+            link.vent()
+        assert not link.alive
+    finally:
+        backend.stop()
+
+
+def _hold_the_interpreter_lock(seconds: float) -> float:
+    """One C call that keeps the GIL (big-integer power): no other thread of this process
+    runs until it returns, as a busy host's long call would."""
+    t0 = time.monotonic()
+    n = 200_000
+    while time.monotonic() - t0 < seconds:
+        _ = 7**n  # noqa: F841 (the point is the time it holds the lock)
+        n = int(n * 1.5)
+    return time.monotonic() - t0
+
+
+@pytest.mark.simavr
+@pytest.mark.parametrize("opener", [LinkProcess, ValveLink], ids=["process", "thread"])
+def test_a_host_that_holds_the_interpreter_lock_starves_only_an_in_process_link(opener):
+    """The reason for the link process: with the link's threads in the host, a call that
+    holds the GIL for a second keeps the heartbeat from running and the firmware vents; in
+    its own process the heartbeat goes on."""
+    backend = _simavr()
+    try:
+        with opener(backend.port) as link:
+            link.arm()
+            link.set_pressure_kPa(10.0)
+            held = _hold_the_interpreter_lock(1.2)
+            assert held >= 1.0
+            status = link.status()
+            if opener is LinkProcess:
+                assert status["state"] == "ARMED" and not status["fault_names"], status
+            else:
+                assert "host-watchdog" in status["fault_names"], (held, status)
+    finally:
+        backend.stop()
+
+
+_HOST = """
+import sys, time
+from rig.link.process import LinkProcess
+link = LinkProcess(sys.argv[1])
+link.arm(); link.set_pressure_kPa(15.0)
+print(link.pid, flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.simavr
+def test_a_host_killed_with_minus_9_is_vented_by_its_link_process_at_once():
+    backend = _simavr()
+    try:
+        host = subprocess.Popen(
+            [sys.executable, "-c", _HOST, backend.port], stdout=subprocess.PIPE, text=True
+        )
+        child = int(host.stdout.readline())
+        assert _until(lambda: backend.pwm_duty() > 0.0, 5.0)
+        host.kill()
+        host.wait()
+        t_kill = time.monotonic()
+        # the link process sees the socket close, vents and disarms: sooner than the
+        # firmware's own 500 ms watchdog would
+        assert _until(lambda: backend.pwm_duty() == 0.0, 2.0, 0.002)
+        vented_after = time.monotonic() - t_kill
+        assert vented_after < 0.45, vented_after
+        assert _until(lambda: not os.path.exists(f"/proc/{child}"), 5.0), "link process left"
+    finally:
+        backend.stop()
+
+
+@pytest.mark.simavr
+def test_a_killed_link_process_is_a_lost_link_and_the_host_vents_through_the_port():
+    backend = _simavr()
+    try:
+        link = LinkProcess(backend.port)
+        try:
+            link.arm()
+            link.set_pressure_kPa(15.0)
+            assert _until(lambda: backend.pwm_duty() > 0.0, 5.0)
+            os.kill(link.pid, signal.SIGKILL)
+            assert _until(lambda: not link.alive, 2.0)
+            with pytest.raises(LinkError, match=r"link process ended \(killed by signal 9\)"):
+                link.status()
+            # the host wrote the real-time vent byte to the port itself
+            assert _until(lambda: backend.pwm_duty() == 0.0, 1.0, 0.002)
+            link.vent_now()  # and can again, straight to the port
+        finally:
+            link.close()
+    finally:
+        backend.stop()
+
+
+def test_the_link_process_is_out_of_the_terminals_reach():
+    from rig.link.backend import start_backend
+
+    backend = start_backend("emulator")
+    try:
+        with LinkProcess(backend.port) as link:
+            assert os.getsid(link.pid) != os.getsid(0)  # Ctrl-C's SIGINT goes to the host
+            assert os.getpgid(link.pid) != os.getpgrp()
+    finally:
+        backend.stop()
+
+
+def test_a_port_that_is_not_there_is_one_line_and_no_process_left():
+    with pytest.raises(LinkError, match="cannot open /dev/ttyNoSuchDevice") as err:
+        LinkProcess("/dev/ttyNoSuchDevice")
+    assert "\n" not in str(err.value)

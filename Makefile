@@ -48,9 +48,11 @@ test: setup lint
 test-fast: setup
 	HYPOTHESIS_PROFILE=ci $(VENV)/bin/pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not slow"
 
-# the suite three times in a row with two CPU-bound processes beside it (timing holds)
+# the suite three times in a row with two CPU-bound processes beside it (timing holds), run
+# as make test runs it; PYTEST_ARGS="tests/test_link.py ..." for a part
+PYTEST_XDIST := -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 test-load: setup
-	$(PY) tests/run_under_load.py --load 2 --times 3 $(PYTEST_ARGS)
+	$(PY) tests/run_under_load.py --load 2 --times 3 $(or $(PYTEST_ARGS),$(PYTEST_XDIST))
 
 demo: setup
 	$(VENV)/bin/softbend demo

@@ -257,7 +257,7 @@ class Runner:
             s = silence(CAUSE_WINDOW_S)
             wd_s = (getattr(self._link(), "identify", {}) or {}).get("watchdog_ms", 500) / 1000
             if s >= wd_s:
-                return f"the host wrote nothing for {s:.2f} s (its link thread did not run)"
+                return f"the link wrote nothing for {s:.2f} s (the link process did not run)"
             return (
                 f"no host stall: the host wrote at least every {s:.2f} s; the line or the "
                 "controller delayed it"
@@ -652,6 +652,12 @@ class Runner:
         if getattr(self.rig, "calibrator", None) is not None:
             out["calibrator_lines_bad"] = self.rig.calibrator.stats.lines_bad
         out.update(self.stall_watch.summary())
+        link = self._link()
+        if link is not None:
+            # the longest the link wrote nothing: the margin to the firmware's 0.5 s watchdog
+            gap = (getattr(link, "stats", None) or {}).get("tx_gap_max_s")
+            if gap is not None:
+                out["link_tx_gap_max_s"] = round(gap, 3)
         return out
 
     # -- valve calibration ---------------------------------------------------------------------

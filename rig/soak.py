@@ -104,6 +104,7 @@ def run(args) -> dict:
                     "wall_s": round(time.monotonic() - t_run, 1),
                     "host_stalls": res.summary.get("host_stalls", 0),
                     "host_stall_max_s": res.summary.get("host_stall_max_s", 0.0),
+                    "link_tx_gap_max_s": res.summary.get("link_tx_gap_max_s"),
                     "steps_done": res.summary.get("steps_done"),
                 }
             )
@@ -111,7 +112,8 @@ def run(args) -> dict:
                 f"soak: run {i + 1}/{args.runs}: {res.status}"
                 + (f" ({res.reason})" if res.reason else "")
                 + f", {runs[-1]['wall_s']} s, stalls {runs[-1]['host_stalls']}"
-                f" (max {runs[-1]['host_stall_max_s']} s)",
+                f" (max {runs[-1]['host_stall_max_s']} s), link silent at most "
+                f"{runs[-1]['link_tx_gap_max_s']} s",
                 file=sys.stderr,
                 flush=True,
             )
@@ -131,6 +133,8 @@ def run(args) -> dict:
         "host_stalls_total": sum(r["host_stalls"] for r in runs),
         "host_stall_max_s": max((r["host_stall_max_s"] for r in runs), default=0.0),
         "run_wall_s_max": max((r["wall_s"] for r in runs), default=0.0),
+        # the firmware vents after 0.5 s without a valid frame: the link's margin
+        "link_tx_gap_max_s": max((r["link_tx_gap_max_s"] or 0.0 for r in runs), default=0.0),
         "backend": backend if runs else args.backend,
         "cpu_count": os.cpu_count(),
         "loadavg_1min_before": round(load_before[0], 2),

@@ -353,3 +353,42 @@ def test_heartbeat_replies_are_never_taken_for_a_request():
     assert pending["reply"] is None and not pending["event"].is_set()
     link._dispatch(frame("R 12 OK t=5"), time.monotonic())
     assert pending["reply"] is not None and pending["reply"].seq == 12
+
+
+@pytest.mark.simavr
+def test_a_stopped_link_process_is_vented_by_the_firmware_and_named(tmp_path):
+    """kill -STOP the link process (not the host) for 1 s: the firmware hears nothing and
+    vents; the host ran all along, and the reason says the link did not write."""
+    import threading
+
+    from rig.plans import Plan
+    from rig.runner import run_plan
+    from rig.virtual import VirtualRig
+
+    _toolchain()
+    with VirtualRig(backend="simavr", prediction=_pred()) as rig:
+        rig.camera = None
+        pid = rig.link.pid
+
+        def stop_link():
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(1.0)
+            os.kill(pid, signal.SIGCONT)
+
+        def on_step(step, runner):
+            if step.index == 2:
+                threading.Thread(target=stop_link, daemon=True).start()
+
+        plan = Plan.defaults("ramp").apply({**FAST, "peak_kPa": 15.0, "step_kPa": 5.0})
+        res = run_plan(rig, plan, tmp_path, progress=False, on_step=on_step)
+    assert res.status == "aborted", res.reason
+    m = re.fullmatch(
+        r"firmware vented: host watchdog \(the link wrote nothing for (\d+\.\d+) s "
+        r"\(the link process did not run\)\)",
+        res.reason,
+    )
+    assert m, res.reason
+    assert 0.5 <= float(m.group(1)) <= 3.0, res.reason
+    run = read_run(res.path)
+    assert run.manifest["vented"] is True
+    assert run.manifest["summary"]["host_stalls"] == 0

@@ -97,6 +97,7 @@ class ValveLink:
             "bytes_rx": 0,
             "bytes_tx": 0,
             "heartbeats_sent": 0,  # by the heartbeat thread, not waited for
+            "tx_gap_max_s": 0.0,  # the longest the host wrote nothing (the watchdog's view)
         }
         self._listeners: list[Callable[[Telemetry], None]] = []
         self._serial = None
@@ -273,7 +274,7 @@ class ValveLink:
         the watchdog. The device vents by itself if it really hears nothing; telemetry
         silence tells the host. With a lease (renew_lease), heartbeats stop when the lease
         runs out, so a host whose control loop hangs still gets vented."""
-        while not self._stop.wait(self._hb_interval() / 2):
+        while not self._stop.wait(self._hb_interval() / 4):  # a gap of 1.25 intervals at most
             if self._dead is not None:
                 return
             now = time.monotonic()
@@ -337,7 +338,10 @@ class ValveLink:
         self.stats["bytes_tx"] += len(data)
         now = time.monotonic()
         if self._last_tx:
-            self._tx_gaps.append((now, now - self._last_tx))
+            gap = now - self._last_tx
+            self._tx_gaps.append((now, gap))
+            if gap > self.stats["tx_gap_max_s"] and not self._hb_paused:
+                self.stats["tx_gap_max_s"] = gap
         self._last_tx = now
 
     def write_raw(self, data: bytes) -> None:

@@ -52,7 +52,7 @@ from rig.link.protocol import RT_VENT, Telemetry
 __all__ = ["LinkProcess"]
 
 START_TIMEOUT_S = 20.0  # interpreter start, imports, the Nano's auto-reset wait, ID
-CALL_MARGIN_S = 10.0  # a call's own timeouts are the child's; this is for a child that hangs
+CALL_MARGIN_S = 2.0  # a call's own timeouts are the child's; this is for a child that hangs
 TELEMETRY_QUEUE = 512  # frames the child holds for a host that is not reading (10 s at 50 Hz)
 
 # the ValveLink methods the host may call in the child (anything else is refused)
@@ -197,12 +197,16 @@ class LinkProcess:
             self._calls[call_id] = call
         try:
             self._send(("call", call_id, name, args, kwargs))
-            deadline = time.monotonic() + self._call_budget(name, kwargs)
+            budget = self._call_budget(name, kwargs)
+            deadline = time.monotonic() + budget
             while not call["event"].wait(0.1):
                 if self._dead is not None:
                     raise self._dead
                 if time.monotonic() > deadline:
-                    raise LinkError(f"{self.port}: the link process did not answer {name!r}")
+                    raise LinkError(
+                        f"{self.port}: no reply from the link process to {name!r} "
+                        f"within {budget:.1f} s"
+                    )
         finally:
             with self._calls_lock:
                 self._calls.pop(call_id, None)

@@ -56,6 +56,14 @@ def stop_load(procs) -> None:
             p.wait()
 
 
+def _link_stats(rig) -> dict:
+    """What the link measured of itself: its longest silence, write and late wake-up."""
+    link = getattr(rig, "link", None)
+    stats = dict(getattr(link, "stats", None) or {})
+    keys = ("tx_gap_max_s", "tx_wait_max_s", "hb_late_max_s", "heartbeats_sent")
+    return {k: round(v, 3) if isinstance(v, float) else v for k, v in stats.items() if k in keys}
+
+
 def reason_class(reason: str | None) -> str:
     """A reason without its numbers, to count alike aborts together."""
     if not reason:
@@ -105,6 +113,7 @@ def run(args) -> dict:
                     "host_stalls": res.summary.get("host_stalls", 0),
                     "host_stall_max_s": res.summary.get("host_stall_max_s", 0.0),
                     "link_tx_gap_max_s": res.summary.get("link_tx_gap_max_s"),
+                    "link": _link_stats(rig),
                     "steps_done": res.summary.get("steps_done"),
                 }
             )

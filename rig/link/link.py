@@ -98,6 +98,8 @@ class ValveLink:
             "bytes_tx": 0,
             "heartbeats_sent": 0,  # by the heartbeat thread, not waited for
             "tx_gap_max_s": 0.0,  # the longest the host wrote nothing (the watchdog's view)
+            "tx_wait_max_s": 0.0,  # the longest one write took (the lock, write, drain)
+            "hb_late_max_s": 0.0,  # the heartbeat thread's longest wake-up past its time
         }
         self._listeners: list[Callable[[Telemetry], None]] = []
         self._serial = None
@@ -274,10 +276,17 @@ class ValveLink:
         the watchdog. The device vents by itself if it really hears nothing; telemetry
         silence tells the host. With a lease (renew_lease), heartbeats stop when the lease
         runs out, so a host whose control loop hangs still gets vented."""
-        while not self._stop.wait(self._hb_interval() / 4):  # a gap of 1.25 intervals at most
+        while True:
+            period = self._hb_interval() / 4  # a gap of 1.25 intervals at most
+            t_wait = time.monotonic()
+            if self._stop.wait(period):
+                return
             if self._dead is not None:
                 return
             now = time.monotonic()
+            late = now - t_wait - period
+            if late > self.stats["hb_late_max_s"] and not self._hb_paused:
+                self.stats["hb_late_max_s"] = late
             if self._hb_paused or now - self._last_tx < self._hb_interval():
                 continue
             if self._lease_until is not None and now > self._lease_until:
@@ -328,6 +337,7 @@ class ValveLink:
             raise LinkError(f"{self.port}: link is closed")
         if self._dead is not None:
             raise self._dead
+        t0 = time.monotonic()
         try:
             with self._write_lock:
                 self._serial.write(data)
@@ -337,6 +347,7 @@ class ValveLink:
             raise self._dead from None
         self.stats["bytes_tx"] += len(data)
         now = time.monotonic()
+        self.stats["tx_wait_max_s"] = max(self.stats["tx_wait_max_s"], now - t0)
         if self._last_tx:
             gap = now - self._last_tx
             self._tx_gaps.append((now, gap))

@@ -11,7 +11,8 @@ and not the others). Checks, in order:
 
 - serial ports: every port with its USB id; the usual Nano USB chips are named
 - firmware: the controller's ID against this checkout's firmware/src/config.h (how to flash
-  when they differ)
+  when they differ); link priority: whether the link process may run at real-time priority
+  here (what to add to limits.d when it may not)
 - calibrator: its raw lines, whether the rig file's profile parses them, and a proposed
   profile (rig.devices.calibrator_guess) when it does not; later checks then use it
 - force: GSV-8 handshake (data rate, serial number, value frames; raw frames shown), zero,
@@ -337,6 +338,40 @@ def check_firmware(t) -> list[Check]:
             )
         ]
     return [Check("firmware", True, f"{text} (matches firmware/src/config.h)")]
+
+
+def check_link_priority() -> list[Check]:
+    """Whether the link process (rig.link.process) may run at real-time priority here: a
+    throwaway child asks for it the way the link process does."""
+    import getpass
+    import subprocess
+    import sys
+
+    code = "from rig.link.process import ask_for_priority; print(ask_for_priority())"
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+    got = done.stdout.strip() or f"unknown ({' '.join(done.stderr.split())[-200:]})"
+    if got.startswith("SCHED_RR"):
+        return [
+            Check(
+                "link priority",
+                True,
+                f"the link process runs at {got}: a busy PC cannot starve its heartbeat",
+            )  # fmt: skip
+        ]
+    fix = (
+        f"allow real-time priority: a line '{getpass.getuser()} - rtprio 1' in "
+        "/etc/security/limits.d/softbend.conf, then log in again"
+    )
+    return [
+        Check(
+            "link priority",
+            False,
+            f"the link process runs at {got}: on a busy PC its heartbeat can be held up past "
+            f"the firmware's 0.5 s watchdog and runs then vent; {fix}",
+        )
+    ]
 
 
 def check_calibrator(t, say) -> list[Check]:
@@ -761,7 +796,7 @@ def run_doctor(target, skip=(), say=lambda text: None) -> list[Check]:
     checks: list[Check] = []
     steps = [
         ("ports", lambda: check_ports(target)),
-        ("firmware", lambda: check_firmware(target)),
+        ("firmware", lambda: check_firmware(target) + check_link_priority()),
         ("calibrator", lambda: check_calibrator(target, say)),
         ("force", lambda: check_force(target, say)),
         ("camera", lambda: check_camera(target, say)),

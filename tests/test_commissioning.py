@@ -23,6 +23,7 @@ SKIPPED = {
     "make setup": "builds the environment the tests already run in (minutes)",
     "ls -l /dev/serial/by-id/": "lists real USB serial devices; none on a test machine",
     "sudo usermod": "changes the user's groups (root, real machine)",
+    'echo "$USER - rtprio 1"': "writes the machine's limits.d (root, real machine)",
     "ffmpeg -f v4l2": "needs a V4L2 camera; the test renders the board views instead",
 }
 

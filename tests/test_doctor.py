@@ -2,6 +2,7 @@
 check with a clear line, a rig file with missing devices fails in one line per check."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -34,6 +35,7 @@ def test_every_check_passes_on_the_virtual_rig():
     for name in (
         "serial ports",
         "firmware",
+        "link priority",
         "calibrator",
         "force: handshake",
         "force: zero",
@@ -51,7 +53,7 @@ def test_every_check_passes_on_the_virtual_rig():
     raw = checks["force: handshake"]["raw"]
     assert "-> AA 90 8A 85" in raw and any(r.startswith("<- AA 17 B0") for r in raw)
     assert "rose" in checks["force: sign"]["detail"]
-    assert "all 12 checks pass" in err
+    assert "all 13 checks pass" in err
 
 
 FAULTS = [
@@ -111,7 +113,8 @@ def test_rig_file_with_missing_devices_fails_per_check(tmp_path):
     assert "does not exist" in checks["calibrator"]["detail"]
     assert "does not exist" in checks["force: handshake"]["detail"]
     assert "does not exist" in checks["camera: markers"]["detail"]
-    assert all(not c["ok"] for c in doc["checks"])
+    # every device check fails on its own (the link priority is the PC's, not a device's)
+    assert all(not c["ok"] for c in doc["checks"] if c["name"] != "link priority")
 
 
 def test_rig_file_with_the_emulated_controller(tmp_path):
@@ -127,7 +130,8 @@ def test_rig_file_with_the_emulated_controller(tmp_path):
     # the emulator identifies as "0.1.0-emu": not this checkout's firmware, so flash
     assert code == 1, err
     checks = by_name(doc)
-    assert set(checks) == {"serial ports", "firmware"} and checks["serial ports"]["ok"]
+    assert set(checks) == {"serial ports", "firmware", "link priority"}
+    assert checks["serial ports"]["ok"]
     assert "0.1.0-emu" in checks["firmware"]["detail"]
     assert f"softbend firmware flash --port {emu.port}" in checks["firmware"]["detail"]
     assert doc["skipped"] == ["calibrator", "camera", "force", "valve"]
@@ -303,3 +307,16 @@ def test_a_controller_fault_during_the_valve_checks_is_named():
     (check,) = [c for c in checks if c.name == "valve: open loop"]
     assert not check.ok
     assert "went to FAULT (host-watchdog)" in check.detail
+
+
+def test_the_link_priority_check_says_how_to_allow_real_time(monkeypatch):
+    from rig.doctor import check_link_priority
+
+    monkeypatch.setenv("SOFTBEND_LINK_NO_RT", "1")  # as a user without rtprio would be
+    (check,) = check_link_priority()
+    assert not check.ok and "normal (SOFTBEND_LINK_NO_RT)" in check.detail
+    assert "rtprio 1" in check.detail and "/etc/security/limits.d/" in check.detail
+    monkeypatch.delenv("SOFTBEND_LINK_NO_RT")
+    if os.geteuid() == 0:  # root may: the check passes
+        (check,) = check_link_priority()
+        assert check.ok and "SCHED_RR 1" in check.detail

@@ -49,7 +49,7 @@ from multiprocessing.connection import Connection
 from rig.link.link import DeviceError, LinkError
 from rig.link.protocol import RT_VENT, Telemetry
 
-__all__ = ["LinkProcess"]
+__all__ = ["LinkProcess", "ask_for_priority"]
 
 START_TIMEOUT_S = 20.0  # interpreter start, imports, the Nano's auto-reset wait, ID
 CALL_MARGIN_S = 2.0  # a call's own timeouts are the child's; this is for a child that hangs
@@ -182,6 +182,7 @@ class LinkProcess:
             with self._send_lock:
                 self._conn.send(msg)
         except (OSError, ValueError) as exc:
+            self._rx.join(2.0)  # the receiver sees the child's end and says how it ended
             if self._dead is None:
                 self._dead = LinkError(f"{self.port}: the link process is gone ({exc})")
             raise self._dead from None
@@ -390,7 +391,7 @@ def _portable(exc: BaseException) -> BaseException:
     return LinkError(f"link process: {type(exc).__name__}: {exc}")
 
 
-def _ask_for_priority() -> str:
+def ask_for_priority() -> str:
     """Real-time round-robin at the lowest priority where permitted (root, CAP_SYS_NICE or
     an rtprio limit; SOFTBEND_LINK_NO_RT=1 opts out), else the host's own priority.
 
@@ -412,7 +413,7 @@ def serve(fd: int, port: str, baud: int, timeout_s, reset_wait_s, heartbeat_s) -
     from rig.link.link import ValveLink
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host decides when to stop
-    priority = _ask_for_priority()
+    priority = ask_for_priority()
     conn = Connection(fd)
     out = _Sender(conn)
     try:

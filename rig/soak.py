@@ -104,6 +104,7 @@ def run(args) -> dict:
             t_run = time.monotonic()
             with VirtualRig(backend=args.backend, prediction=pred, seed=i) as rig:
                 backend = rig.describe()["backend"]
+                priority = rig.firmware.get("link_priority", "-")
                 res = run_plan(rig, plan, out, design=pred.design, progress=False)
             runs.append(
                 {
@@ -145,6 +146,7 @@ def run(args) -> dict:
         # the firmware vents after 0.5 s without a valid frame: the link's margin
         "link_tx_gap_max_s": max((r["link_tx_gap_max_s"] or 0.0 for r in runs), default=0.0),
         "backend": backend if runs else args.backend,
+        "link_priority": priority if runs else None,
         "cpu_count": os.cpu_count(),
         "loadavg_1min_before": round(load_before[0], 2),
         "loadavg_1min_end": round(load_during[0], 2),

@@ -302,7 +302,9 @@ class VirtualRig:
             self.firmware = dict(self.valve.identify)
             self._duty_to_kPa = None
             return
-        self.backend = start_backend(self.backend_kind)
+        # simavr's line over loopback TCP, not a pty: a pty's kernel worker delays writes
+        # on a loaded machine long enough to trip the watchdog (firmware/sim/harness.c)
+        self.backend = start_backend(self.backend_kind, line="tcp")
         self.hardware = hardware
         self._bridge_once()  # the monitor reads 0 kPa before the link opens
         opener = LinkProcess if self.link_kind == "process" else ValveLink

@@ -16,13 +16,13 @@ from rig.link.link import DeviceError, LinkError, ValveLink
 from rig.link.process import LinkProcess
 
 
-def _simavr():
+def _simavr(line="pty"):
     from rig.link.backend import start_backend, toolchain_missing
 
     missing = toolchain_missing()
     if missing:
         pytest.skip(f"simavr toolchain missing: {missing}")
-    return start_backend("simavr")
+    return start_backend("simavr", line=line)
 
 
 def _backend(kind):
@@ -139,8 +139,11 @@ def test_a_host_killed_with_minus_9_is_vented_by_its_link_process_at_once():
 
 
 @pytest.mark.simavr
-def test_a_killed_link_process_is_a_lost_link_and_the_host_vents_through_the_port():
-    backend = _simavr()
+@pytest.mark.parametrize("line", ["pty", "tcp"])
+def test_a_killed_link_process_is_a_lost_link_and_the_host_vents_through_the_port(line):
+    """Over the pty and over the TCP line the virtual rig's runs use (the harness takes the
+    host's direct connection once the link process has left)."""
+    backend = _simavr(line)
     try:
         link = LinkProcess(backend.port)
         try:
@@ -176,3 +179,21 @@ def test_a_port_that_is_not_there_is_one_line_and_no_process_left():
     with pytest.raises(LinkError, match="cannot open /dev/ttyNoSuchDevice") as err:
         LinkProcess("/dev/ttyNoSuchDevice")
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.simavr
+def test_the_harness_tcp_line_is_the_same_firmware_through_pyserial_and_takes_the_next_host():
+    backend = _simavr("tcp")
+    try:
+        assert backend.port.startswith("socket://127.0.0.1:")
+        with ValveLink(backend.port) as link:  # pyserial's socket:// handler
+            assert link.identify["watchdog_ms"] == 500
+            link.arm()
+            link.set_counts(100)
+            assert _until(lambda: backend.pwm_duty() > 0, 2.0)
+        # leaving vented and disarmed; the harness takes the next host on the same line
+        assert _until(lambda: backend.pwm_duty() == 0.0, 1.0)
+        with ValveLink(backend.port) as link:
+            assert link.status()["state"] == "DISARMED"
+    finally:
+        backend.stop()

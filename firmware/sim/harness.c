@@ -1,6 +1,14 @@
 /* softbend-sim: the real firmware ELF in simavr 1.6, paced to the wall clock.
  *
- *   softbend-sim FIRMWARE.elf [--speed X]
+ *   softbend-sim FIRMWARE.elf [--speed X] [--tcp]
+ *
+ * --tcp: the serial line is a TCP socket on 127.0.0.1 instead of a pseudo-terminal (the
+ * first line is then "LINE socket://127.0.0.1:PORT", pyserial's URL for it; one host at a
+ * time, the next one accepted when it leaves). Why: a pty hands every write to a kernel
+ * worker thread at normal priority before the other end can read it; on a loaded 2-core
+ * machine that took up to 265 ms (p99 44 ms) for 20-byte writes between two real-time
+ * processes, and a heartbeat held up so can trip the firmware's 500 ms watchdog while the
+ * host wrote on time. Loopback TCP delivers in the writer's own context (p99 0.24 ms).
  *
  * UART0 is bridged to a pseudo-terminal by the harness itself (no thread, no uart_pty):
  * host bytes are read from the pty into a 4 KiB FIFO only while it has room (so a host
@@ -25,6 +33,9 @@
  * MCU and frequency are set here, AVCC/AREF are 5000 mV, stdout is flushed per line. */
 #define _GNU_SOURCE
 #include <errno.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <sys/socket.h>
 #include <fcntl.h>
 #include <poll.h>
 #include <pty.h>
@@ -63,6 +74,9 @@ static uint8_t rx_fifo[RX_FIFO], tx_fifo[TX_FIFO];
 static uint32_t rx_r, rx_w, tx_r, tx_w; /* free-running indices */
 static int pty_master = -1;
 static char pty_name[128];
+static int use_tcp;            /* --tcp: the line is a TCP socket, not the pty */
+static int tcp_listen = -1;    /* listening on 127.0.0.1 */
+static int line_fd = -1;       /* what the bridge reads and writes: the pty or a connection */
 static int uart_xoff;                   /* simavr's UART input FIFO is full */
 static avr_cycle_count_t next_rx_cycle; /* the next host byte may enter the UART */
 static avr_cycle_count_t cycles_per_byte = 1500;
@@ -96,19 +110,57 @@ static void uart_xoff_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     uart_xoff = value != 0;
 }
 
+static int tcp_open(void)
+{
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = 0};
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t len = sizeof a;
+    tcp_listen = socket(AF_INET, SOCK_STREAM | SOCK_NONBLOCK, 0);
+    if (tcp_listen < 0 || bind(tcp_listen, (struct sockaddr *)&a, sizeof a) != 0 ||
+        listen(tcp_listen, 1) != 0 || getsockname(tcp_listen, (struct sockaddr *)&a, &len) != 0)
+        return -1;
+    snprintf(pty_name, sizeof pty_name, "socket://127.0.0.1:%d", ntohs(a.sin_port));
+    return 0;
+}
+
+/* --tcp: take the next host when none is connected */
+static void tcp_accept(void)
+{
+    if (line_fd >= 0)
+        return;
+    int c = accept4(tcp_listen, NULL, NULL, SOCK_NONBLOCK);
+    if (c < 0)
+        return;
+    int one = 1;
+    setsockopt(c, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    line_fd = c;
+}
+
+static void tcp_drop(void)
+{
+    close(line_fd);
+    line_fd = -1;
+}
+
 static int bridge_open(void)
 {
-    int slave;
-    if (openpty(&pty_master, &slave, pty_name, NULL, NULL) != 0)
-        return -1;
-    struct termios t;
-    if (tcgetattr(slave, &t) == 0) { /* raw until the host sets its own mode */
-        cfmakeraw(&t);
-        tcsetattr(slave, TCSANOW, &t);
+    if (use_tcp) {
+        if (tcp_open() != 0)
+            return -1;
+    } else {
+        int slave;
+        if (openpty(&pty_master, &slave, pty_name, NULL, NULL) != 0)
+            return -1;
+        struct termios t;
+        if (tcgetattr(slave, &t) == 0) { /* raw until the host sets its own mode */
+            cfmakeraw(&t);
+            tcsetattr(slave, TCSANOW, &t);
+        }
+        /* the slave stays open here: reads on the master then never fail with EIO while
+         * no host has the port open */
+        fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
+        line_fd = pty_master;
     }
-    /* the slave stays open here: reads on the master then never fail with EIO while no
-     * host has the port open */
-    fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
     avr_irq_t *irq = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), 0);
     avr_irq_register_notify(irq + UART_IRQ_OUTPUT, uart_out_hook, NULL);
     avr_irq_register_notify(irq + UART_IRQ_OUT_XON, uart_xon_hook, NULL);
@@ -121,11 +173,20 @@ static int bridge_open(void)
 /* pty <-> FIFOs; never blocks */
 static void bridge_io(void)
 {
+    if (use_tcp)
+        tcp_accept();
+    if (line_fd < 0)
+        return; /* no host on the line yet: the firmware's bytes wait (up to 64 KiB) */
     while (tx_r != tx_w) {
         uint32_t off = tx_r & (TX_FIFO - 1), n = tx_w - tx_r;
         if (n > TX_FIFO - off)
             n = TX_FIFO - off;
-        ssize_t k = write(pty_master, tx_fifo + off, n);
+        ssize_t k = use_tcp ? send(line_fd, tx_fifo + off, n, MSG_NOSIGNAL)
+                            : write(line_fd, tx_fifo + off, n);
+        if (k < 0 && use_tcp && errno != EAGAIN && errno != EWOULDBLOCK) {
+            tcp_drop(); /* the host went away */
+            return;
+        }
         if (k <= 0)
             break; /* the host is not reading: keep it (up to 64 KiB) */
         tx_r += (uint32_t)k;
@@ -134,7 +195,11 @@ static void bridge_io(void)
         uint32_t off = rx_w & (RX_FIFO - 1), n = RX_FIFO - (rx_w - rx_r);
         if (n > RX_FIFO - off)
             n = RX_FIFO - off;
-        ssize_t k = read(pty_master, rx_fifo + off, n);
+        ssize_t k = read(line_fd, rx_fifo + off, n);
+        if (use_tcp && (k == 0 || (k < 0 && errno != EAGAIN && errno != EWOULDBLOCK))) {
+            tcp_drop(); /* the host closed the line */
+            return;
+        }
         if (k <= 0)
             break;
         rx_w += (uint32_t)k;
@@ -266,13 +331,15 @@ int main(int argc, char **argv)
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--speed") && i + 1 < argc)
             speed = atof(argv[++i]);
+        else if (!strcmp(argv[i], "--tcp"))
+            use_tcp = 1;
         else if (!strcmp(argv[i], "--max-lag-ms") && i + 1 < argc)
             max_lag_s = atof(argv[++i]) / 1000.0;
         else
             elf = argv[i];
     }
     if (!elf || speed <= 0) {
-        fprintf(stderr, "usage: softbend-sim FIRMWARE.elf [--speed X]\n");
+        fprintf(stderr, "usage: softbend-sim FIRMWARE.elf [--speed X] [--tcp]\n");
         return 2;
     }
     elf_firmware_t f;
@@ -311,7 +378,7 @@ int main(int argc, char **argv)
         sched_setscheduler(0, SCHED_RR, &sp);
     }
     if (bridge_open() != 0) {
-        fprintf(stderr, "softbend-sim: cannot open a pseudo-terminal\n");
+        fprintf(stderr, "softbend-sim: cannot open the line (pseudo-terminal or TCP socket)\n");
         return 1;
     }
     /* The wire carries a byte per 10 bit times (85 us at 117 647 baud), but simavr 1.6's
@@ -319,7 +386,7 @@ int main(int argc, char **argv)
      * at that pace, or the bytes would queue in simavr's own FIFO and arrive late */
     cycles_per_byte = 1500; /* 93.75 us */
     apply_analog();
-    printf("PTY %s\n", pty_name);
+    printf("%s %s\n", use_tcp ? "LINE" : "PTY", pty_name);
     fflush(stdout);
     fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
 

@@ -60,12 +60,25 @@ def build(target: str = "sim-build", quiet: bool = True) -> subprocess.Completed
 class SimavrBackend:
     kind = "simavr"
 
-    def __init__(self, elf: Path | str = ELF, speed: float = 1.0, build_first: bool = True):
+    def __init__(
+        self,
+        elf: Path | str = ELF,
+        speed: float = 1.0,
+        build_first: bool = True,
+        line: str = "pty",
+    ):
+        """line "pty": a pseudo-terminal (`port` is /dev/pts/N, any serial tool opens it);
+        "tcp": a TCP socket on 127.0.0.1 (`port` is pyserial's socket://127.0.0.1:PORT URL),
+        what the virtual rig's runs use: a pty delays writes behind a kernel worker thread
+        that a loaded machine starves (firmware/sim/harness.c says how much)."""
+        if line not in ("pty", "tcp"):
+            raise ValueError(f"line must be 'pty' or 'tcp', not {line!r}")
         if build_first:
             build("sim-build")
         self._lock = threading.Lock()
+        self.line = line
         self.proc = subprocess.Popen(
-            [str(HARNESS), str(elf), "--speed", str(speed)],
+            [str(HARNESS), str(elf), "--speed", str(speed)] + (["--tcp"] if line == "tcp" else []),
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
@@ -82,12 +95,12 @@ class SimavrBackend:
             line = self.proc.stdout.readline()
             if not line:
                 break
-            if line.startswith("PTY "):
+            if line.startswith(("PTY ", "LINE ")):
                 self.port = line.split()[1]
                 break
         if not self.port:
             self.stop()
-            raise RunFailed("simavr harness did not report its pseudo-terminal")
+            raise RunFailed("simavr harness did not report its serial line")
 
     def _ask(self, command: str, expect: str) -> str:
         with self._lock:
@@ -192,12 +205,15 @@ class EmulatorBackend:
         self.stop()
 
 
-def start_backend(kind: str = "auto", **kwargs) -> SimavrBackend | EmulatorBackend:
-    """kind "auto" | "simavr" | "emulator"; auto = simavr when the toolchain is installed."""
+def start_backend(
+    kind: str = "auto", line: str = "pty", **kwargs
+) -> SimavrBackend | EmulatorBackend:
+    """kind "auto" | "simavr" | "emulator"; auto = simavr when the toolchain is installed.
+    line "pty" | "tcp": simavr's serial line (SimavrBackend); the emulator has a pty."""
     if kind not in ("auto", "simavr", "emulator"):
         raise ValueError(f"unknown backend {kind!r} (auto, simavr or emulator)")
     if kind == "emulator" or (kind == "auto" and toolchain_missing()):
         return EmulatorBackend(**kwargs)
     if kind == "simavr" and toolchain_missing():
         raise RunFailed(f"simavr back end needs: {toolchain_missing()} (make setup installs it)")
-    return SimavrBackend(**kwargs)
+    return SimavrBackend(line=line, **kwargs)

@@ -69,6 +69,22 @@ def _is_pty(port: str) -> bool:
     return os.path.realpath(port).startswith("/dev/pts/")
 
 
+def _is_url(port: str) -> bool:
+    """pyserial's URLs (socket://HOST:PORT, the simavr harness's --tcp line): no Nano behind
+    a USB chip, so no auto-reset to wait out and no exclusive lock."""
+    return "://" in port
+
+
+def open_port(port: str, baud: int, **kw):
+    """A pyserial port for a device path or a pyserial URL (serial_for_url)."""
+    import serial
+
+    if _is_url(port):
+        kw.pop("exclusive", None)
+        return serial.serial_for_url(port, baudrate=baud, **kw)
+    return serial.Serial(port, baud, **kw)
+
+
 class ValveLink:
     def __init__(
         self,
@@ -126,7 +142,7 @@ class ValveLink:
         import serial  # pyserial; imported here to keep CLI start-up light
 
         try:
-            self._serial = serial.Serial(
+            self._serial = open_port(
                 self.port, self.baud, timeout=0.05, write_timeout=1.0, exclusive=True
             )
         except (serial.SerialException, OSError, ValueError) as exc:
@@ -139,7 +155,8 @@ class ValveLink:
         self._threads[0].start()
         wait = self.reset_wait_s
         if wait is None:
-            wait = 0.0 if _is_pty(self.port) else 2.5  # the bootloader runs after DTR reset
+            # the bootloader runs after the DTR reset of a real Nano
+            wait = 0.0 if _is_pty(self.port) or _is_url(self.port) else 2.5
         if wait > 0:
             self._boot_event.wait(wait)
             time.sleep(0.01)

@@ -13,6 +13,10 @@ threads were held up that long. Here the serial port, its reader thread and its 
 thread live in a child (`python -m rig.link.process`), which needs a few percent of a core
 and gets it on time whatever the host's sampling, camera, vision or plotting work does.
 
+Where the user may, the child runs at real-time round-robin priority 1 (ask_for_priority):
+a loaded machine left normal-priority processes that sleep between heartbeats 0.6-1.1 s
+without the CPU.
+
 What the host keeps: a lease. The child heartbeats only while the host renews its lease
 (`renew_lease`, every sample of a run): a host that is stopped or hung longer than the
 lease is still vented by the firmware's watchdog. If the host dies (kill -9, a crash),
@@ -228,9 +232,9 @@ class LinkProcess:
         """The child is gone: open the port here and write the real-time vent byte. False
         if the port went with it (unplugged): then only the firmware's watchdog vents."""
         try:
-            import serial
+            from rig.link.link import open_port
 
-            with serial.Serial(self.port, self.baud, timeout=0.1, write_timeout=0.5) as ser:
+            with open_port(self.port, self.baud, timeout=0.1, write_timeout=0.5) as ser:
                 ser.write(RT_VENT)
                 ser.flush()
             return True

@@ -27,8 +27,10 @@ def test_demo_writes_both_runs_and_the_report(tmp_path):
             "10",
             "--step",
             "5",
+            # the operator's default firmware (simavr where installed): the emulator lives in
+            # the host process, behind a pty, and stalls with it on a loaded machine
             "--backend",
-            "emulator",
+            "auto",
             "--quiet",
             "--json",
         ],

@@ -122,7 +122,9 @@ def test_a_live_run_in_the_browser_updates_shows_the_frame_and_aborts(tmp_path):
             assert shot.stat().st_size > 50_000
             # a request without the token, or with a wrong one: 403, and the run goes on
             before = run.state()
-            for headers in ({}, {"Authorization": "Bearer " + run.token[:-1] + "x"}):
+            # a wrong token: the last character changed (to "x" unless it is one: 1 in 64)
+            wrong = run.token[:-1] + ("y" if run.token.endswith("x") else "x")
+            for headers in ({}, {"Authorization": "Bearer " + wrong}):
                 status, _, _ = http("POST", run.base + "/api/abort", headers, b"")
                 assert status == 403
             st = run.wait_state(lambda s: (s["t_s"] or 0) > before["t_s"] + 1.0, timeout_s=20)

@@ -51,10 +51,23 @@ def _wait_armed(tmp_path, proc, timeout_s=60.0) -> Path:
     raise AssertionError("the run did not arm")
 
 
-def _stop_host_for(proc, seconds: float) -> None:
-    os.kill(proc.pid, signal.SIGSTOP)
-    time.sleep(seconds)
-    os.kill(proc.pid, signal.SIGCONT)
+def _ramp_with_the_host_stopped(tmp_path, seconds: float):
+    """A ramp whose host is stopped (kill -STOP) for `seconds` 4 s after it armed:
+    (exit code, stdout, stderr, run folder)."""
+    _toolchain()
+    proc = _start_ramp(tmp_path, "--peak", "20", "--step", "2.5", "--dwell", "2", "--no-frames")
+    try:
+        run_dir = _wait_armed(tmp_path, proc)
+        time.sleep(4.0)
+        os.kill(proc.pid, signal.SIGSTOP)
+        time.sleep(seconds)
+        os.kill(proc.pid, signal.SIGCONT)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, out, err, run_dir
 
 
 @pytest.mark.simavr
@@ -62,18 +75,8 @@ def test_a_host_stopped_shorter_than_its_lease_rides_it_out_and_records_the_stal
     """The issue's reproduction: kill -STOP the host for 1.2 s mid-ramp, then -CONT. The
     link is a process of its own (rig.link.process) and heartbeats through the 2 s lease:
     the firmware does not vent, the run completes, and the stall is recorded."""
-    _toolchain()
-    proc = _start_ramp(tmp_path, "--peak", "20", "--step", "2.5", "--dwell", "2", "--no-frames")
-    try:
-        run_dir = _wait_armed(tmp_path, proc)
-        time.sleep(4.0)
-        _stop_host_for(proc, 1.2)
-        out, err = proc.communicate(timeout=90)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 0, err
+    code, out, err, run_dir = _ramp_with_the_host_stopped(tmp_path, 1.2)
+    assert code == 0, err
     run = read_run(run_dir)
     assert run.manifest["status"] == "complete"
     stalls = [e for e in run.events if "host stalled" in e and "WARNING" in e]
@@ -89,18 +92,8 @@ def test_a_host_stopped_shorter_than_its_lease_rides_it_out_and_records_the_stal
 def test_a_host_stopped_past_its_lease_is_vented_by_the_firmware_and_the_stall_named(tmp_path):
     """Stopped longer than the lease (2 s) plus the firmware's watchdog (0.5 s): the link
     process stops its heartbeats, the firmware vents by itself, and the reason names both."""
-    _toolchain()
-    proc = _start_ramp(tmp_path, "--peak", "20", "--step", "2.5", "--dwell", "2", "--no-frames")
-    try:
-        run_dir = _wait_armed(tmp_path, proc)
-        time.sleep(4.0)
-        _stop_host_for(proc, 3.5)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 1, err
+    code, out, err, run_dir = _ramp_with_the_host_stopped(tmp_path, 3.5)
+    assert code == 1, err
     reason = json.loads(out)["reason"]
     m = re.fullmatch(r"firmware vented: host watchdog \(host stalled (\d+\.\d) s at t=[\d.]+ s\)",
                      reason)  # fmt: skip

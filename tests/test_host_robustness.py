@@ -39,6 +39,13 @@ def _start_ramp(tmp_path, *extra, new_group=False):
     )
 
 
+def _end(proc) -> None:
+    """Kill a ramp that is still running (a failed test must not leave it behind)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
 def _wait_armed(tmp_path, proc, timeout_s=60.0) -> Path:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -64,9 +71,7 @@ def _ramp_with_the_host_stopped(tmp_path, seconds: float):
         os.kill(proc.pid, signal.SIGCONT)
         out, err = proc.communicate(timeout=90)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _end(proc)
     return proc.returncode, out, err, run_dir
 
 
@@ -159,9 +164,7 @@ def test_a_terminal_ctrl_c_vents_through_the_link_and_exits_130(tmp_path):
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _end(proc)
     assert proc.returncode == 130, err
     run = read_run(run_dir)
     assert run.status == "aborted" and "Ctrl-C" in run.reason

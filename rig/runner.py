@@ -655,9 +655,14 @@ class Runner:
         link = self._link()
         if link is not None:
             # the longest the link wrote nothing: the margin to the firmware's 0.5 s watchdog
-            gap = (getattr(link, "stats", None) or {}).get("tx_gap_max_s")
+            stats = getattr(link, "stats", None) or {}
+            gap = stats.get("tx_gap_max_s")
             if gap is not None:
                 out["link_tx_gap_max_s"] = round(gap, 3)
+            # the link's own latest wake-up: seconds here mean the whole machine stopped
+            late = stats.get("hb_late_max_s")
+            if late is not None:
+                out["link_late_max_s"] = round(late, 3)
         return out
 
     # -- valve calibration ---------------------------------------------------------------------

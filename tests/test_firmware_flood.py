@@ -153,20 +153,45 @@ def _arm(port: Port, sim: Sim, seq: int):
 LINE_BYTES_PER_S = 16e6 / 1500  # the harness feeds simavr one byte per 93.75 us
 
 
-def _flood(port: Port, data: bytes, seconds: float, during=None):
-    """`seconds` of line time of data (repeated as needed). The pty takes much of it at once
-    and the harness delivers it at line rate, so `during` = (t, fn) runs fn from a timer t
-    seconds after the flood began to arrive."""
+# The flood's writer: a process of its own at real-time priority where permitted (as the
+# simavr harness is), opening the same pty. A writer in this (normal-priority) process was
+# starved for more than the 500 ms watchdog on a loaded machine: the line fell silent
+# mid-flood and the firmware vented, rightly, for a silence the test did not mean.
+_WRITER = """
+import os, sys
+try:
+    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+except (AttributeError, PermissionError, OSError):
+    pass
+data = sys.stdin.buffer.read()
+fd = os.open(sys.argv[1], os.O_WRONLY | os.O_NOCTTY)
+view = memoryview(data)
+while view:
+    view = view[os.write(fd, view):]
+os.close(fd)
+"""
+
+
+def _flood(port: Port, data: bytes, seconds: float, during=None, tail: bytes = b""):
+    """`seconds` of line time of data (repeated as needed), then `tail`, written by a
+    real-time writer process. The pty takes much of it at once and the harness delivers it
+    at line rate, so `during` = (t, fn) runs fn from a timer t seconds after the flood
+    began to arrive."""
+    import subprocess
+    import sys
+
     n = int(seconds * LINE_BYTES_PER_S)
+    blob = (data * (n // len(data) + 1))[:n] + tail
     timer = threading.Timer(during[0], during[1]) if during else None
+    writer = subprocess.Popen([sys.executable, "-c", _WRITER, port.s.port], stdin=subprocess.PIPE)
     if timer:
         timer.start()
     try:
-        while n > 0:
-            chunk = data[: min(n, len(data))]
-            port.s.write(chunk)
-            n -= len(chunk)
+        writer.communicate(blob, timeout=seconds * 3 + 60)
+        assert writer.returncode == 0, f"the flood writer exited {writer.returncode}"
     finally:
+        if writer.poll() is None:
+            writer.kill()
         if timer:
             timer.join()
 
@@ -189,10 +214,9 @@ def _run_flood_kind(backend, kind: str, seconds: float):
         last_valid = sim.time()["rx_last_s"]
         slip0 = sim.time()["slip_s"]
         mark = len(port.buf)
-        _flood(port, data, seconds)
-        if kind == "valid_frames":
-            # end any torn frame, then one whole valid frame: the last valid byte
-            port.s.write(b"\n" + frame("999 HB"))
+        # valid frames: end any torn frame, then one whole valid frame, the last valid byte
+        # (written by the flood's writer: a late write from here would be a silence)
+        _flood(port, data, seconds, tail=b"\n" + frame("999 HB") if kind == "valid_frames" else b"")
         idle = sim.wait_rx_idle()
         if kind == "valid_frames":
             last_valid = idle["rx_last_s"]

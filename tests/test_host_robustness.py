@@ -58,6 +58,33 @@ def _wait_armed(tmp_path, proc, timeout_s=60.0) -> Path:
     raise AssertionError("the run did not arm")
 
 
+# kill -STOP, a sleep, kill -CONT from a process of its own at real-time priority where
+# permitted: the stop lasts what the test says even when the load starves this process
+# (a normal-priority sleep of 1.2 s once woke 3.7 s late here)
+_STOPPER = """
+import os, signal, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+except (AttributeError, PermissionError, OSError):
+    pass
+pid, seconds = int(sys.argv[1]), float(sys.argv[2])
+os.kill(pid, signal.SIGSTOP)
+t = time.monotonic()
+time.sleep(seconds)
+os.kill(pid, signal.SIGCONT)
+print(f"{time.monotonic() - t:.3f}")
+"""
+
+
+def _stop_for(pid: int, seconds: float) -> float:
+    """Stop process `pid` for `seconds`; the seconds it was stopped, as measured."""
+    out = subprocess.run(
+        [sys.executable, "-c", _STOPPER, str(pid), str(seconds)],
+        capture_output=True, text=True, check=True, timeout=seconds + 30,
+    )  # fmt: skip
+    return float(out.stdout)
+
+
 def _ramp_with_the_host_stopped(tmp_path, seconds: float):
     """A ramp whose host is stopped (kill -STOP) for `seconds` 4 s after it armed:
     (exit code, stdout, stderr, run folder)."""
@@ -66,9 +93,8 @@ def _ramp_with_the_host_stopped(tmp_path, seconds: float):
     try:
         run_dir = _wait_armed(tmp_path, proc)
         time.sleep(4.0)
-        os.kill(proc.pid, signal.SIGSTOP)
-        time.sleep(seconds)
-        os.kill(proc.pid, signal.SIGCONT)
+        stopped = _stop_for(proc.pid, seconds)
+        assert stopped < seconds + 0.1, f"stopped {stopped:.2f} s, not {seconds} s"
         out, err = proc.communicate(timeout=90)
     finally:
         _end(proc)
@@ -160,12 +186,20 @@ def test_a_terminal_ctrl_c_vents_through_the_link_and_exits_130(tmp_path):
     proc = _start_ramp(tmp_path, "--peak", "15", "--step", "5", "--no-frames", new_group=True)
     try:
         run_dir = _wait_armed(tmp_path, proc)
+        seen = time.time()
         time.sleep(1.5)
         os.killpg(proc.pid, signal.SIGINT)
+        sent = time.time()
         out, err = proc.communicate(timeout=60)
     finally:
         _end(proc)
-    assert proc.returncode == 130, err
+    # (once, under load, the run completed as if no SIGINT had come: say when it was sent)
+    when = (
+        f"armed seen {time.strftime('%H:%M:%S', time.gmtime(seen))}.{int(seen % 1 * 1000):03d}, "
+        f"SIGINT sent {time.strftime('%H:%M:%S', time.gmtime(sent))}.{int(sent % 1 * 1000):03d}"
+        f" UTC; events: {(run_dir / 'events.log').read_text()}"
+    )
+    assert proc.returncode == 130, (err, when)
     run = read_run(run_dir)
     assert run.status == "aborted" and "Ctrl-C" in run.reason
     assert run.manifest["vented"] is True
@@ -367,9 +401,7 @@ def test_a_stopped_link_process_is_vented_by_the_firmware_and_named(tmp_path):
         pid = rig.link.pid
 
         def stop_link():
-            os.kill(pid, signal.SIGSTOP)
-            time.sleep(1.0)
-            os.kill(pid, signal.SIGCONT)
+            _stop_for(pid, 1.0)
 
         def on_step(step, runner):
             if step.index == 2:

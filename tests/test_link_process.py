@@ -28,7 +28,9 @@ def _simavr(line="pty"):
 def _backend(kind):
     from rig.link.backend import start_backend
 
-    return _simavr() if kind == "simavr" else start_backend("emulator")
+    if kind == "simavr":
+        return _simavr()
+    return start_backend("emulator", line="tcp" if kind == "emulator-tcp" else "pty")
 
 
 def _until(pred, timeout_s: float, period_s: float = 0.01):
@@ -41,7 +43,8 @@ def _until(pred, timeout_s: float, period_s: float = 0.01):
     return pred()
 
 
-BACKENDS = ["emulator", pytest.param("simavr", marks=pytest.mark.simavr)]
+# emulator-tcp: the emulator in a process of its own on a TCP line, as the virtual rig runs it
+BACKENDS = ["emulator", "emulator-tcp", pytest.param("simavr", marks=pytest.mark.simavr)]
 
 
 @pytest.mark.parametrize("kind", BACKENDS)
@@ -195,5 +198,93 @@ def test_the_harness_tcp_line_is_the_same_firmware_through_pyserial_and_takes_th
         assert _until(lambda: backend.pwm_duty() == 0.0, 1.0)
         with ValveLink(backend.port) as link:
             assert link.status()["state"] == "DISARMED"
+    finally:
+        backend.stop()
+
+
+def test_the_emulator_in_its_own_process_keeps_its_clock_while_the_host_holds_the_lock():
+    """The virtual rig's emulator runs in a process of its own (start_backend("emulator",
+    line="tcp")): its 1 ms tick and host watchdog go on while this process holds the
+    interpreter lock, so a silent host is vented on time, as a real Nano would; it takes
+    the next host once one leaves; and it quits when its host closes its control pipe."""
+    from rig.link.backend import start_backend
+
+    backend = start_backend("emulator", line="tcp")
+    try:
+        assert backend.port.startswith("socket://127.0.0.1:") and backend.proc.pid != os.getpid()
+        link = ValveLink(backend.port, heartbeat_s=0.1)
+        link.arm()
+        assert link.set_pressure_kPa(10.0) > 0
+        assert _until(lambda: backend.pwm_duty() > 0, 2.0)
+        held = _hold_the_interpreter_lock(1.2)  # (almost) no heartbeat leaves meanwhile
+        let_go = time.monotonic()
+        assert held >= 1.0
+        # the board vented by its own clock while we held the lock, not when we let go
+        assert backend.pwm_duty() == 0.0
+        vented_at = backend.pwm_changed_at()
+        assert vented_at < let_go, f"vented {vented_at - let_go:.3f} s after we let go"
+        link.close()
+        second = ValveLink(backend.port)  # the next host on the same line
+        assert "host-watchdog" in str(second.status().get("fault_names"))
+        second.close()
+    finally:
+        backend.stop()
+    assert backend.proc.wait(5) == 0
+
+
+_STOP_ALL = """
+import os, signal, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+except (AttributeError, PermissionError, OSError):
+    pass
+seconds, pids = float(sys.argv[1]), [int(p) for p in sys.argv[2:]]
+for p in pids:
+    os.kill(p, signal.SIGSTOP)
+time.sleep(seconds)
+for p in pids:
+    os.kill(p, signal.SIGCONT)
+"""
+
+
+@pytest.mark.simavr
+def test_a_whole_machine_stop_is_not_charged_to_the_hosts_lease():
+    """A VM's vCPUs can stop for seconds: then the board's clock (the simavr harness), the
+    link process and the host all stop. The link must not count that time against the
+    host's lease: the host, at normal priority, gets the CPU back later than the real-time
+    link and harness, and a lease charged for the stop would run out before its next
+    renewal. Here the link and the harness stop for 3 s, the host's renewals for 3.6 s."""
+    import threading
+
+    backend = _simavr(line="tcp")
+    try:
+        with LinkProcess(backend.port) as link:
+            link.arm()
+            link.set_pressure_kPa(10.0)
+            paused, done = threading.Event(), threading.Event()
+
+            def renew():
+                while not done.is_set():
+                    if not paused.is_set():
+                        link.renew_lease(2.0)
+                    time.sleep(0.1)
+
+            th = threading.Thread(target=renew, daemon=True)
+            th.start()
+            time.sleep(0.5)
+            paused.set()
+            subprocess.run(
+                [sys.executable, "-c", _STOP_ALL, "3.0", str(link.pid), str(backend.proc.pid)],
+                check=True, timeout=30,
+            )  # fmt: skip
+            time.sleep(0.6)  # the host comes back last
+            paused.clear()
+            time.sleep(0.5)
+            status = link.status()
+            done.set()
+            th.join(2)
+            assert status["state"] == "ARMED" and not status["fault_names"], status
+            assert link.stats["lease_extended_s"] >= 2.5, link.stats
+            link.vent()
     finally:
         backend.stop()

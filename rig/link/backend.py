@@ -1,20 +1,22 @@
-"""Back ends that expose a valve controller on a pseudo-terminal, for ValveLink.
+"""Back ends that expose a valve controller on a serial line, for ValveLink.
 
     backend = start_backend("auto")   # real firmware in simavr if the toolchain is there
     backend.kind                      # "simavr" | "emulator"
-    backend.port                      # pty path for ValveLink
+    backend.port                      # pty path (or socket:// URL, line="tcp") for ValveLink
     backend.pwm_duty()                # 0..1, the D9 duty the firmware drives
     backend.set_analog_mV(0, 1000)    # A0 valve monitor (1 = A1 force), millivolts
     backend.stop()
 
 "simavr" builds firmware/build/softbend.elf and firmware/sim/build/softbend-sim with make
-(incremental) and runs the real ELF paced to the wall clock. "emulator" is rig/link/emulator.py.
+(incremental) and runs the real ELF paced to the wall clock. "emulator" is rig/link/emulator.py,
+in this process (line="pty") or in one of its own (line="tcp", as simavr's harness).
 """
 
 from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -57,8 +59,86 @@ def build(target: str = "sim-build", quiet: bool = True) -> subprocess.Completed
     return proc
 
 
-class SimavrBackend:
+class _BoardProcess:
+    """A simulated board in a process of its own that prints its serial line ("PTY path" or
+    "LINE socket://...") and takes the harness's control commands on stdin (P, A, T, Q;
+    firmware/sim/harness.c). Hardware is not in the terminal's process group: a Ctrl-C
+    (SIGINT to the whole group) reaches the host only, which vents through the link. The
+    board quits when its stdin closes, so it does not outlive the host."""
+
+    what = "board"
+
+    def _spawn(self, cmd: list[str]) -> None:
+        self._lock = threading.Lock()
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+        )
+        self.port = ""
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith(("PTY ", "LINE ")):
+                self.port = line.split()[1]
+                break
+        if not self.port:
+            self.stop()
+            raise RunFailed(f"{self.what} did not report its serial line")
+
+    def _ask(self, command: str, expect: str) -> str:
+        with self._lock:
+            if self.proc.poll() is not None:
+                raise RunFailed(f"{self.what} is not running")
+            self.proc.stdin.write(command + "\n")
+            self.proc.stdin.flush()
+            while True:
+                line = self.proc.stdout.readline()
+                if not line:
+                    raise RunFailed(f"{self.what} stopped")
+                if line.startswith(expect):
+                    return line
+
+    def pwm_duty(self) -> float:
+        return float(self._ask("P", "PWM ").split()[1])
+
+    def pwm_changed_at(self) -> float:
+        """time.monotonic() of the last change of the duty, stamped by the harness (100 us)."""
+        return float(self._ask("P", "PWM ").split()[5])
+
+    def set_analog_mV(self, channel: int, mV: float) -> float:
+        """Set A0/A1; returns the simulated time (s) at which the input changed."""
+        if channel not in (0, 1):
+            raise ValueError("analog channel must be 0 (A0 monitor) or 1 (A1 force)")
+        reply = self._ask(f"A {channel} {max(0.0, min(5000.0, float(mV))):.3f}", "OK")
+        return float(reply.split()[1])
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.write("Q\n")
+                self.proc.stdin.flush()
+                self.proc.wait(2)
+            except Exception:
+                self.proc.kill()
+                self.proc.wait(2)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+class SimavrBackend(_BoardProcess):
     kind = "simavr"
+    what = "simavr harness"
 
     def __init__(
         self,
@@ -75,64 +155,15 @@ class SimavrBackend:
             raise ValueError(f"line must be 'pty' or 'tcp', not {line!r}")
         if build_first:
             build("sim-build")
-        self._lock = threading.Lock()
         self.line = line
-        self.proc = subprocess.Popen(
-            [str(HARNESS), str(elf), "--speed", str(speed)] + (["--tcp"] if line == "tcp" else []),
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            bufsize=1,
-            # Hardware is not in the terminal's process group: a Ctrl-C (SIGINT to the
-            # whole group) reaches the host only, which vents through the link. The
-            # harness quits when its stdin closes, so it does not outlive the host.
-            start_new_session=True,
+        self._spawn(
+            [str(HARNESS), str(elf), "--speed", str(speed)] + (["--tcp"] if line == "tcp" else [])
         )
-        self.port = ""
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            line = self.proc.stdout.readline()
-            if not line:
-                break
-            if line.startswith(("PTY ", "LINE ")):
-                self.port = line.split()[1]
-                break
-        if not self.port:
-            self.stop()
-            raise RunFailed("simavr harness did not report its serial line")
-
-    def _ask(self, command: str, expect: str) -> str:
-        with self._lock:
-            if self.proc.poll() is not None:
-                raise RunFailed("simavr harness is not running")
-            self.proc.stdin.write(command + "\n")
-            self.proc.stdin.flush()
-            while True:
-                line = self.proc.stdout.readline()
-                if not line:
-                    raise RunFailed("simavr harness stopped")
-                if line.startswith(expect):
-                    return line
-
-    def pwm_duty(self) -> float:
-        return float(self._ask("P", "PWM ").split()[1])
-
-    def pwm_changed_at(self) -> float:
-        """time.monotonic() of the last change of the duty, stamped by the harness (100 us)."""
-        return float(self._ask("P", "PWM ").split()[5])
 
     def pwm_changed_sim(self) -> tuple[float, float]:
         """(duty, simulated time in s of its last change): MCU time, immune to slip."""
         f = self._ask("P", "PWM ").split()
         return float(f[1]), float(f[6])
-
-    def set_analog_mV(self, channel: int, mV: float) -> float:
-        """Set A0/A1; returns the simulated time (s) at which the input changed."""
-        if channel not in (0, 1):
-            raise ValueError("analog channel must be 0 (A0 monitor) or 1 (A1 force)")
-        reply = self._ask(f"A {channel} {max(0.0, min(5000.0, float(mV))):.3f}", "OK")
-        return float(reply.split()[1])
 
     def sim_time(self) -> dict:
         """The paced simulation: {"sim_s", "wall_s", "lag_s", "resets", "slip_s"} and the
@@ -151,21 +182,18 @@ class SimavrBackend:
             "tx_lost": int(f[9]),
         }
 
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                self.proc.stdin.write("Q\n")
-                self.proc.stdin.flush()
-                self.proc.wait(2)
-            except Exception:
-                self.proc.kill()
-                self.proc.wait(2)
 
-    def __enter__(self):
-        return self
+class EmulatorProcessBackend(_BoardProcess):
+    """The emulator in a process of its own on a loopback TCP line (`python -m
+    rig.link.emulator --serve`): what the virtual rig's runs use, so that the board's clock
+    and watchdog do not stop when a loaded machine starves the host process."""
 
-    def __exit__(self, *exc):
-        self.stop()
+    kind = "emulator"
+    what = "emulator process"
+
+    def __init__(self):
+        self.line = "tcp"
+        self._spawn([sys.executable, "-m", "rig.link.emulator", "--serve"])
 
 
 class EmulatorBackend:
@@ -207,13 +235,17 @@ class EmulatorBackend:
 
 def start_backend(
     kind: str = "auto", line: str = "pty", **kwargs
-) -> SimavrBackend | EmulatorBackend:
+) -> SimavrBackend | EmulatorBackend | EmulatorProcessBackend:
     """kind "auto" | "simavr" | "emulator"; auto = simavr when the toolchain is installed.
-    line "pty" | "tcp": simavr's serial line (SimavrBackend); the emulator has a pty."""
+    line "pty": simavr on a pseudo-terminal, the emulator in this process (its `.emulator`
+    reachable, for tests); "tcp": either in a process of its own on a loopback TCP line
+    (what the virtual rig's runs use)."""
     if kind not in ("auto", "simavr", "emulator"):
         raise ValueError(f"unknown backend {kind!r} (auto, simavr or emulator)")
+    if line not in ("pty", "tcp"):
+        raise ValueError(f"line must be 'pty' or 'tcp', not {line!r}")
     if kind == "emulator" or (kind == "auto" and toolchain_missing()):
-        return EmulatorBackend(**kwargs)
+        return EmulatorProcessBackend(**kwargs) if line == "tcp" else EmulatorBackend(**kwargs)
     if kind == "simavr" and toolchain_missing():
         raise RunFailed(f"simavr back end needs: {toolchain_missing()} (make setup installs it)")
     return SimavrBackend(line=line, **kwargs)

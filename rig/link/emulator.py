@@ -1,4 +1,4 @@
-"""A Python emulator of the valve-controller firmware, behind a pseudo-terminal.
+"""A Python emulator of the valve-controller firmware, behind a pseudo-terminal or TCP.
 
 It speaks firmware/PROTOCOL.md byte for byte like src/app.c + src/control.c (same reply
 texts, same integer arithmetic, same 1 ms tick, same transmit-ring model at the line's
@@ -9,6 +9,14 @@ and against the real firmware in simavr.
     emu = Emulator(); emu.start(); emu.port   # "/dev/pts/N"
     emu.pwm_duty(); emu.set_analog_mV(0, 1000); emu.stop()
 
+    python -m rig.link.emulator --serve       # a process of its own, like the simavr harness
+
+`start(line="tcp")` serves the line on a loopback TCP socket instead (`port` is pyserial's
+socket://127.0.0.1:PORT URL), one host at a time, the next when it leaves. `--serve` runs
+the board in a process of its own on that line and takes the simavr harness's control
+commands on stdin (firmware/sim/harness.c: P, A CH MV, T, Q): what the virtual rig uses,
+so that a loaded host process does not stop the board's clock with it.
+
 (Over 600 lines on purpose: one file mirrors serial.c, app.c and control.c side by side,
 so that a change to the firmware has one place to be repeated here.)
 """
@@ -17,6 +25,8 @@ from __future__ import annotations
 
 import os
 import select
+import socket
+import sys
 import threading
 import time
 import tty
@@ -104,16 +114,27 @@ class Emulator:
         self._stop = threading.Event()
         self._rx_ms: int | None = None  # the tick a replayed byte arrived in
         self.master_fd = self.slave_fd = -1
+        self._listen: socket.socket | None = None  # line "tcp": the listening socket
+        self._conn: socket.socket | None = None  # and the host on it
         self.port = ""
         self._boot()
 
     # ---- the board ----
-    def start(self) -> Emulator:
-        self.master_fd, self.slave_fd = os.openpty()
-        tty.setraw(self.slave_fd)
-        tty.setraw(self.master_fd)
-        os.set_blocking(self.master_fd, False)
-        self.port = os.ttyname(self.slave_fd)
+    def start(self, line: str = "pty") -> Emulator:
+        if line == "pty":
+            self.master_fd, self.slave_fd = os.openpty()
+            tty.setraw(self.slave_fd)
+            tty.setraw(self.master_fd)
+            os.set_blocking(self.master_fd, False)
+            self.port = os.ttyname(self.slave_fd)
+        elif line == "tcp":
+            self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self._listen.bind(("127.0.0.1", 0))
+            self._listen.listen(1)
+            self._listen.setblocking(False)
+            self.port = f"socket://127.0.0.1:{self._listen.getsockname()[1]}"
+        else:
+            raise ValueError(f"line must be 'pty' or 'tcp', not {line!r}")
         self._stop.clear()
         self._t0 = time.monotonic()
         self._last_tx = self._t0
@@ -127,6 +148,10 @@ class Emulator:
         if self._thread:
             self._thread.join(2)
             self._thread = None
+        if self._listen is not None:
+            self._drop_host()
+            self._listen.close()
+            self._listen = None
         for fd in (self.master_fd, self.slave_fd):
             if fd >= 0:
                 try:
@@ -134,6 +159,25 @@ class Emulator:
                 except OSError:
                     pass
         self.master_fd = self.slave_fd = -1
+
+    def _line_fd(self) -> int:
+        """The host's end of the line, or -1 while no host is on it (TCP: take one waiting)."""
+        if self._listen is not None and self._conn is None:
+            try:
+                self._conn, _ = self._listen.accept()
+            except (BlockingIOError, OSError):
+                return -1
+            self._conn.setblocking(False)
+            self._conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.master_fd = self._conn.fileno()
+        return self.master_fd
+
+    def _drop_host(self) -> None:
+        """TCP: the host closed the line; the next one may connect (a pty just stays)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+            self.master_fd = -1
 
     unplug = stop  # closing the pty is what pulling the USB cable looks like to the host
 
@@ -572,16 +616,22 @@ class Emulator:
         rx_credit = 0.0
         last_rx = time.monotonic()
         while not self._stop.is_set():
+            fd = self._line_fd()
             try:
-                if len(wire) < 4096:  # a full line pushes back on the host's writes
-                    r, _, _ = select.select([self.master_fd], [], [], 0.0005)
+                if fd >= 0 and len(wire) < 4096:  # a full line pushes back on the host's writes
+                    r, _, _ = select.select([fd], [], [], 0.0005)
                     if r:
-                        wire += os.read(self.master_fd, 4096)
+                        got = os.read(fd, 4096)
+                        if not got and self._conn is not None:
+                            self._drop_host()
+                        wire += got
                 else:
                     time.sleep(0.0005)
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError:  # the host end went away (EIO): keep running, as a Nano would
+                if self._conn is not None:
+                    self._drop_host()
                 time.sleep(0.001)
             now = time.monotonic()
             # host -> device at the line's byte rate, like the Nano's UART receiver
@@ -636,11 +686,62 @@ class Emulator:
 
     def _transmit(self, credit: float) -> int:
         n = int(credit)
-        if n <= 0 or not self.tx:
-            return 0
+        if n <= 0 or not self.tx or self.master_fd < 0:
+            return 0  # no host on a TCP line yet: the bytes wait in the ring
         try:
             written = os.write(self.master_fd, bytes(self.tx[:n]))
-        except (BlockingIOError, OSError):
+        except BlockingIOError:
+            return 0
+        except OSError:  # the host went away (a TCP peer; a pty's is EIO, kept as it was)
+            if self._conn is not None:
+                self._drop_host()
             return 0
         del self.tx[:written]
         return written
+
+
+def serve(argv: list[str]) -> int:
+    """`python -m rig.link.emulator --serve`: the board in a process of its own on a TCP
+    line, controlled like the simavr harness (stdin: P, A CH MV, T, Q; it quits when stdin
+    closes, so it never outlives its host). Real-time round-robin where permitted, as the
+    harness (SOFTBEND_SIM_NO_RT=1 opts out): the board's clock must not stop with a loaded
+    machine's other work."""
+    if argv != ["--serve"]:
+        print("usage: python -m rig.link.emulator --serve", file=sys.stderr)
+        return 2
+    if not os.environ.get("SOFTBEND_SIM_NO_RT"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+        except (AttributeError, PermissionError, OSError):
+            pass  # not permitted: run at normal priority
+    emu = Emulator().start(line="tcp")
+    print(f"LINE {emu.port}", flush=True)
+    try:
+        for line in sys.stdin:
+            f = line.split()
+            if not f:
+                continue
+            if f[0] == "Q":
+                break
+            if f[0] == "P":
+                with emu._lock:
+                    duty = emu.out / hw.PWM_COUNTS
+                    changed = emu._out_changed_at
+                # the harness's fields: duty, OCR1A, ICR1, TCCR1A, changed (monotonic), sim s
+                print(f"PWM {duty:.9f} {emu.out} {hw.PWM_COUNTS} 0 {changed:.6f} "
+                      f"{changed - emu._t0:.6f}", flush=True)  # fmt: skip
+            elif f[0] == "A" and len(f) == 3 and f[1] in ("0", "1"):
+                emu.set_analog_mV(int(f[1]), float(f[2]))
+                print(f"OK {emu.millis() / 1000:.6f}", flush=True)
+            elif f[0] == "T":
+                s = emu.millis() / 1000
+                print(f"TIME {s:.6f} {time.monotonic() - emu._t0:.6f} 0 0 0 0 0 0 0", flush=True)
+            else:
+                print("ERR unknown control command", flush=True)
+    finally:
+        emu.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(serve(sys.argv[1:]))

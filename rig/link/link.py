@@ -41,6 +41,8 @@ __all__ = ["ValveLink", "Telemetry", "LinkError", "DeviceError"]
 # never use them, so a heartbeat's reply can never be taken for another request's.
 HB_SEQ_FIRST = 0xF000
 HB_SEQ_COUNT = 256
+# a heartbeat wake-up this late means the link itself did not run: not charged to the lease
+LINK_STALL_S = 0.1
 
 
 def _is_heartbeat_seq(seq) -> bool:
@@ -116,6 +118,7 @@ class ValveLink:
             "tx_gap_max_s": 0.0,  # the longest the host wrote nothing (the watchdog's view)
             "tx_wait_max_s": 0.0,  # the longest one write took (the lock, write, drain)
             "hb_late_max_s": 0.0,  # the heartbeat thread's longest wake-up past its time
+            "lease_extended_s": 0.0,  # lease time given back for this link's own stalls
         }
         self._listeners: list[Callable[[Telemetry], None]] = []
         self._serial = None
@@ -304,6 +307,13 @@ class ValveLink:
             late = now - t_wait - period
             if late > self.stats["hb_late_max_s"] and not self._hb_paused:
                 self.stats["hb_late_max_s"] = late
+            lease = self._lease_until
+            if late > LINK_STALL_S and lease is not None:
+                # this thread itself did not run (the whole machine stopped, as a VM's
+                # vCPU can): that time is not the host's, so the lease is not charged
+                # for it; a hung host is still vented, that much later at most
+                self._lease_until = lease + late
+                self.stats["lease_extended_s"] += late
             if self._hb_paused or now - self._last_tx < self._hb_interval():
                 continue
             if self._lease_until is not None and now > self._lease_until:

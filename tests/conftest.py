@@ -1,4 +1,4 @@
-"""Shared pytest set-up: the hypothesis profiles.
+"""Shared pytest set-up: the hypothesis profiles, and SIGINT as a terminal has it.
 
 - "ci": derandomized (the same examples every run, so CI never depends on the draw), no
   example database, no deadline (a loaded machine is not a failure). Selected when the
@@ -8,11 +8,18 @@
 
 Examples that once failed stay in the tests as explicit `@example(...)` cases, so they are
 checked under both profiles.
+
+Several tests send SIGINT to a softbend child and expect Ctrl-C's behaviour. A shell that
+starts a job in the background without job control (`cmd &` in a script, nohup) hands it
+SIGINT ignored, every descendant inherits that, and Python then never raises
+KeyboardInterrupt: three such tests failed for that reason alone. So the suite puts SIGINT
+back to Python's default handler here; its children then start with SIGINT at its default.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 
 from hypothesis import HealthCheck, settings
 
@@ -28,3 +35,5 @@ settings.register_profile("dev", max_examples=200, deadline=None)
 settings.load_profile(
     os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI") else "dev")
 )
+
+signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -74,6 +75,9 @@ def main(argv=None) -> int:
         sleeper(args.sleeper_log, args.sleeper == "realtime")
         return 0
     env = {**os.environ, "HYPOTHESIS_PROFILE": "ci"}
+    # started in the background by a script, SIGINT may be ignored here: the suite's Ctrl-C
+    # tests need it at its default in pytest and below (tests/conftest.py does the same)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     spin = [
         subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
         for _ in range(args.load)

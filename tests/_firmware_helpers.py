@@ -20,6 +20,21 @@ BACKENDS = [
 ]
 
 
+def started_backend(kind: str):
+    """A back end of `kind` ("emulator" | "simavr", firmware built first) on a pty, for a
+    module-scoped fixture: `yield from started_backend(request.param)`."""
+    from rig.link.backend import start_backend
+
+    if kind == "simavr":
+        make("all")
+        make("sim-build")
+    b = start_backend(kind)
+    try:
+        yield b
+    finally:
+        b.stop()
+
+
 @cache
 def make(target: str = "all") -> subprocess.CompletedProcess:
     """`make -C firmware TARGET` once per test session (make itself is incremental)."""

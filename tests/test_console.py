@@ -8,9 +8,7 @@ import sys
 import time
 
 import pytest
-from _firmware_helpers import BACKENDS, make
-
-from rig.link.backend import start_backend
+from _firmware_helpers import BACKENDS, started_backend
 
 CODE = (
     "import sys; from rig.cli import OneLineParser; from rig.commands import console; "
@@ -21,12 +19,7 @@ CODE = (
 
 @pytest.fixture(scope="module", params=BACKENDS)
 def backend(request):
-    if request.param == "simavr":
-        make("all")
-        make("sim-build")
-    b = start_backend(request.param)
-    yield b
-    b.stop()
+    yield from started_backend(request.param)
 
 
 def _session(port: str, steps: list[tuple[str, float]]) -> str:

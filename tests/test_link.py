@@ -383,3 +383,26 @@ def test_emulator_constants_mirror_the_firmware():
     assert config["RT_VENT_BYTE"] == f"'{RT_VENT.decode()}'"
     # the emulator's version says it is the emulator, over the firmware's own
     assert emulator_mod.FW_VERSION == config["FW_VERSION"].strip('"') + "-emu"
+
+
+def test_the_emulator_stamps_a_replayed_heartbeat_with_the_tick_that_took_it(emu):
+    """After a stall the emulator replays its ticks one by one, the bytes that arrived
+    meanwhile shared out over them. A heartbeat taken in a replayed tick feeds the watchdog
+    at that tick, and its reply's t= must be that tick too (it was the wall clock, up to a
+    stall later: the contract test then saw the vent 495 ms after a 500 ms watchdog's
+    heartbeat)."""
+    link = ValveLink(emu.port, heartbeat_s=None)
+    try:
+        link.set_watchdog_ms(500)
+        frames = []
+        link.add_telemetry_listener(frames.append)
+        link.set_stream_hz(200)
+        link.arm()
+        link.set_counts(100)
+        emu.stall(0.3)  # the heartbeat's bytes are read, then the loop stops 0.3 s
+        t_hb = link.heartbeat()
+        assert wait_for(lambda: any(f.state == "FAULT" for f in frames), 2.0)
+        first_fault = next(f for f in frames if f.state == "FAULT")
+        assert 500 < first_fault.t_mcu_ms - t_hb <= 500 + 6, (t_hb, first_fault)
+    finally:
+        link.close()

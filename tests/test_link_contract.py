@@ -7,22 +7,16 @@ import random
 import time
 
 import pytest
-from _firmware_helpers import BACKENDS, make, wait_for
+from _firmware_helpers import BACKENDS, started_backend, wait_for
 
 from rig.link import hardware as hw
-from rig.link.backend import start_backend
 from rig.link.link import DeviceError, LinkError, ValveLink
 from rig.link.protocol import crc16_fast, encode_request, frame
 
 
 @pytest.fixture(scope="module", params=BACKENDS)
 def backend(request):
-    if request.param == "simavr":
-        make("all")
-        make("sim-build")
-    b = start_backend(request.param)
-    yield b
-    b.stop()
+    yield from started_backend(request.param)
 
 
 @pytest.fixture

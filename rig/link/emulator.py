@@ -113,6 +113,7 @@ class Emulator:
         self._last_out = 0
         self._stop = threading.Event()
         self._rx_ms: int | None = None  # the tick a replayed byte arrived in
+        self.stall_after_read_s = 0.0  # stall(): for tests
         self.master_fd = self.slave_fd = -1
         self._listen: socket.socket | None = None  # line "tcp": the listening socket
         self._conn: socket.socket | None = None  # and the host on it
@@ -181,6 +182,12 @@ class Emulator:
 
     unplug = stop  # closing the pty is what pulling the USB cable looks like to the host
 
+    def stall(self, seconds: float) -> None:
+        """Stop the board's loop for `seconds` right after it next reads host bytes, as a
+        descheduled process stops an emulator inside it (tests): the ticks are replayed
+        after, with those bytes shared out over them."""
+        self.stall_after_read_s = float(seconds)
+
     def pwm_duty(self) -> float:
         with self._lock:
             return self.out / hw.PWM_COUNTS
@@ -198,6 +205,14 @@ class Emulator:
 
     def millis(self) -> int:
         return int((time.monotonic() - self._t0) * 1000) - self._ms_offset
+
+    def _now_ms(self) -> int:
+        """The MCU's clock as the firmware reads it (hal_millis): the tick being run. After
+        a stall the ticks are replayed one by one, and a reply or a watchdog feed in a
+        replayed tick carries that tick's time, as the telemetry and the faults do (the
+        wall clock's millis() there put a heartbeat's reply up to a stall later than the
+        watchdog feed it made)."""
+        return self._rx_ms if self._rx_ms is not None else self._last_tick
 
     # ---- firmware state (mirrors app.c) ----
     def _boot(self) -> None:
@@ -298,7 +313,7 @@ class Emulator:
                 self.arriving.clear()
             elif b == 0x0A:
                 if _valid_frame(bytes(self.arriving)):  # feeds the watchdog on arrival
-                    self.last_host_ms = self.millis() if self._rx_ms is None else self._rx_ms
+                    self.last_host_ms = self._now_ms()
                 self.arriving.clear()
             elif len(self.arriving) <= LINE_MAX + 1:
                 self.arriving.append(b)
@@ -502,13 +517,13 @@ class Emulator:
                 self.state = D
             return f" state={self.state}"
         if cmd == "HB" and n == 0:
-            return f" t={self.millis()}"
+            return f" t={self._now_ms()}"
         if cmd == "ST" and n == 0:
             c = self.cnt
             return (
                 f" state={self.state} faults={self.faults:02X} cmd={self.out}"
                 f" target={self.target} mon={self.mon} mon_kPa={_fmt_dk(self.mon_dk)}"
-                f" a1={self.a1} t={self.millis()} wd_ms={self.wd_ms} hz={self.stream_hz}"
+                f" a1={self.a1} t={self._now_ms()} wd_ms={self.wd_ms} hz={self.stream_hz}"
                 f" crc={c['crc']} syn={c['syn']} ovf={c['ovf']} unk={c['unk']}"
                 f" rtv={c['rtv']} drop={c['drop']} rdrop={c['rdrop']} busy={c['busy']}"
                 f" lost={c['lost']}{self._reset_str()} cal={self.cal_src}"
@@ -625,6 +640,9 @@ class Emulator:
                         if not got and self._conn is not None:
                             self._drop_host()
                         wire += got
+                        if got and self.stall_after_read_s:  # stall(): a descheduled process
+                            time.sleep(self.stall_after_read_s)
+                            self.stall_after_read_s = 0.0
                 else:
                     time.sleep(0.0005)
             except (BlockingIOError, InterruptedError):
@@ -732,9 +750,9 @@ def serve(argv: list[str]) -> int:
                       f"{changed - emu._t0:.6f}", flush=True)  # fmt: skip
             elif f[0] == "A" and len(f) == 3 and f[1] in ("0", "1"):
                 emu.set_analog_mV(int(f[1]), float(f[2]))
-                print(f"OK {emu.millis() / 1000:.6f}", flush=True)
+                print(f"OK {emu._now_ms() / 1000:.6f}", flush=True)
             elif f[0] == "T":
-                s = emu.millis() / 1000
+                s = emu._now_ms() / 1000
                 print(f"TIME {s:.6f} {time.monotonic() - emu._t0:.6f} 0 0 0 0 0 0 0", flush=True)
             else:
                 print("ERR unknown control command", flush=True)

@@ -20,15 +20,18 @@ BACKENDS = [
 ]
 
 
-def started_backend(kind: str):
-    """A back end of `kind` ("emulator" | "simavr", firmware built first) on a pty, for a
-    module-scoped fixture: `yield from started_backend(request.param)`."""
+def started_backend(kind: str, line: str = "pty"):
+    """A back end of `kind` ("emulator" | "simavr", firmware built first), for a
+    module-scoped fixture: `yield from started_backend(request.param)`. line "tcp": the
+    board in a process of its own on loopback TCP (the emulator too), one host at a time;
+    "pty": the emulator runs inside this process, where a loaded machine stops it with
+    the test's own process."""
     from rig.link.backend import start_backend
 
     if kind == "simavr":
         make("all")
         make("sim-build")
-    b = start_backend(kind)
+    b = start_backend(kind, line=line)
     try:
         yield b
     finally:

@@ -8,12 +8,11 @@ from __future__ import annotations
 import time
 
 import pytest
-from _firmware_helpers import BACKENDS, make, wait_for
+from _firmware_helpers import BACKENDS, started_backend, wait_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rig.link import hardware as hw
-from rig.link.backend import start_backend
 from rig.link.link import DeviceError, ValveLink
 
 KEYS = ("cz", "cs", "mz", "ms")
@@ -36,16 +35,12 @@ def outside(draw):
 
 @pytest.fixture(scope="module", params=BACKENDS)
 def link(request):
-    if request.param == "simavr":
-        make("all")
-        make("sim-build")
-    b = start_backend(request.param)
-    lk = ValveLink(b.port)
-    lk.backend = b
-    yield lk
-    lk.write_calibration(hw.CAL_DEFAULT)
-    lk.close()
-    b.stop()
+    for b in started_backend(request.param):
+        lk = ValveLink(b.port)
+        lk.backend = b
+        yield lk
+        lk.write_calibration(hw.CAL_DEFAULT)
+        lk.close()
 
 
 SLOW_IO = settings(

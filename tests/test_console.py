@@ -19,7 +19,9 @@ CODE = (
 
 @pytest.fixture(scope="module", params=BACKENDS)
 def backend(request):
-    yield from started_backend(request.param)
+    # the board in a process of its own: one inside the test's process stopped with it
+    # under load, and the console then saw no watchdog trip within its 1.5 s
+    yield from started_backend(request.param, line="tcp")
 
 
 def _session(port: str, steps: list[tuple[str, float]]) -> str:

@@ -165,7 +165,11 @@ def run(args) -> int:
         with out_lock:
             print(text, flush=True)
 
-    if not os.path.exists(args.port):  # a missing device is bad input, like `firmware flash`
+    from rig.link.link import is_url
+
+    # a missing device is bad input, like `firmware flash` (a pyserial URL such as the
+    # virtual rig's socket://127.0.0.1:PORT is opened as it is)
+    if not is_url(args.port) and not os.path.exists(args.port):
         raise BadInput(f"port {args.port} does not exist (is the Nano plugged in?)")
     link = ValveLink(args.port, args.baud)  # its heartbeat thread keeps the watchdog fed
     if not args.quiet_telemetry:

@@ -71,7 +71,7 @@ def _is_pty(port: str) -> bool:
     return os.path.realpath(port).startswith("/dev/pts/")
 
 
-def _is_url(port: str) -> bool:
+def is_url(port: str) -> bool:
     """pyserial's URLs (socket://HOST:PORT, the simavr harness's --tcp line): no Nano behind
     a USB chip, so no auto-reset to wait out and no exclusive lock."""
     return "://" in port
@@ -81,7 +81,7 @@ def open_port(port: str, baud: int, **kw):
     """A pyserial port for a device path or a pyserial URL (serial_for_url)."""
     import serial
 
-    if _is_url(port):
+    if is_url(port):
         kw.pop("exclusive", None)
         return serial.serial_for_url(port, baudrate=baud, **kw)
     return serial.Serial(port, baud, **kw)
@@ -159,7 +159,7 @@ class ValveLink:
         wait = self.reset_wait_s
         if wait is None:
             # the bootloader runs after the DTR reset of a real Nano
-            wait = 0.0 if _is_pty(self.port) or _is_url(self.port) else 2.5
+            wait = 0.0 if _is_pty(self.port) or is_url(self.port) else 2.5
         if wait > 0:
             self._boot_event.wait(wait)
             time.sleep(0.01)

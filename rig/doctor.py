@@ -347,7 +347,7 @@ def check_link_priority() -> list[Check]:
     import subprocess
     import sys
 
-    code = "from rig.link.process import ask_for_priority; print(ask_for_priority())"
+    code = "from rig.link.priority import ask_for_priority; print(ask_for_priority())"
     done = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT
     )

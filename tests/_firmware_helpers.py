@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import sys
 import time
 from functools import cache
 
@@ -36,6 +37,34 @@ def started_backend(kind: str, line: str = "pty"):
         yield b
     finally:
         b.stop()
+
+
+# kill -STOP, a sleep, kill -CONT from a process of its own at real-time priority where
+# permitted: the stop lasts what the test says even when the load starves the test's own
+# process (a normal-priority sleep of 1.2 s once woke 3.7 s late here)
+_STOPPER = """
+import os, signal, sys, time
+from rig.link.priority import ask_for_priority
+ask_for_priority(None)
+seconds, pids = float(sys.argv[1]), [int(p) for p in sys.argv[2:]]
+for p in pids:
+    os.kill(p, signal.SIGSTOP)
+t = time.monotonic()
+time.sleep(seconds)
+for p in pids:
+    os.kill(p, signal.SIGCONT)
+print(f"{time.monotonic() - t:.3f}")
+"""
+
+
+def stop_for(seconds: float, *pids: int) -> float:
+    """Stop the processes `pids` together for `seconds`; the seconds they were stopped,
+    as measured."""
+    out = subprocess.run(
+        [sys.executable, "-c", _STOPPER, str(seconds), *map(str, pids)],
+        capture_output=True, text=True, check=True, timeout=seconds + 30,
+    )  # fmt: skip
+    return float(out.stdout)
 
 
 @cache

@@ -31,13 +31,9 @@ def _steal_s() -> float:
 
 def sleeper(path: str, realtime: bool) -> None:
     """Sleep 10 ms in a loop; keep the wake-ups later than 0.2 s in `path` (JSON lines)."""
-    got = "normal"
-    if realtime:
-        try:
-            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-            got = "SCHED_RR 1"
-        except (AttributeError, PermissionError, OSError):
-            got = "normal (SCHED_RR not permitted)"
+    from rig.link.priority import ask_for_priority
+
+    got = ask_for_priority(None) if realtime else "normal"
     worst = 0.0
     with open(path, "a") as fh:
         fh.write(json.dumps({"priority": got}) + "\n")

@@ -159,10 +159,8 @@ LINE_BYTES_PER_S = 16e6 / 1500  # the harness feeds simavr one byte per 93.75 us
 # mid-flood and the firmware vented, rightly, for a silence the test did not mean.
 _WRITER = """
 import os, sys
-try:
-    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-except (AttributeError, PermissionError, OSError):
-    pass
+from rig.link.priority import ask_for_priority
+ask_for_priority(None)
 data = sys.stdin.buffer.read()
 fd = os.open(sys.argv[1], os.O_WRONLY | os.O_NOCTTY)
 view = memoryview(data)

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _firmware_helpers import stop_for
 
 from rig.runs import read_run
 
@@ -58,33 +59,6 @@ def _wait_armed(tmp_path, proc, timeout_s=60.0) -> Path:
     raise AssertionError("the run did not arm")
 
 
-# kill -STOP, a sleep, kill -CONT from a process of its own at real-time priority where
-# permitted: the stop lasts what the test says even when the load starves this process
-# (a normal-priority sleep of 1.2 s once woke 3.7 s late here)
-_STOPPER = """
-import os, signal, sys, time
-try:
-    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-except (AttributeError, PermissionError, OSError):
-    pass
-pid, seconds = int(sys.argv[1]), float(sys.argv[2])
-os.kill(pid, signal.SIGSTOP)
-t = time.monotonic()
-time.sleep(seconds)
-os.kill(pid, signal.SIGCONT)
-print(f"{time.monotonic() - t:.3f}")
-"""
-
-
-def _stop_for(pid: int, seconds: float) -> float:
-    """Stop process `pid` for `seconds`; the seconds it was stopped, as measured."""
-    out = subprocess.run(
-        [sys.executable, "-c", _STOPPER, str(pid), str(seconds)],
-        capture_output=True, text=True, check=True, timeout=seconds + 30,
-    )  # fmt: skip
-    return float(out.stdout)
-
-
 def _ramp_with_the_host_stopped(tmp_path, seconds: float):
     """A ramp whose host is stopped (kill -STOP) for `seconds` 4 s after it armed:
     (exit code, stdout, stderr, run folder)."""
@@ -93,7 +67,7 @@ def _ramp_with_the_host_stopped(tmp_path, seconds: float):
     try:
         run_dir = _wait_armed(tmp_path, proc)
         time.sleep(4.0)
-        stopped = _stop_for(proc.pid, seconds)
+        stopped = stop_for(seconds, proc.pid)
         assert stopped < seconds + 0.1, f"stopped {stopped:.2f} s, not {seconds} s"
         out, err = proc.communicate(timeout=90)
     finally:
@@ -401,7 +375,7 @@ def test_a_stopped_link_process_is_vented_by_the_firmware_and_named(tmp_path):
         pid = rig.link.pid
 
         def stop_link():
-            _stop_for(pid, 1.0)
+            stop_for(1.0, pid)
 
         def on_step(step, runner):
             if step.index == 2:

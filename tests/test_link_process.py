@@ -11,6 +11,7 @@ import sys
 import time
 
 import pytest
+from _firmware_helpers import stop_for
 
 from rig.link.link import DeviceError, LinkError, ValveLink
 from rig.link.process import LinkProcess
@@ -232,21 +233,6 @@ def test_the_emulator_in_its_own_process_keeps_its_clock_while_the_host_holds_th
     assert backend.proc.wait(5) == 0
 
 
-_STOP_ALL = """
-import os, signal, sys, time
-try:
-    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-except (AttributeError, PermissionError, OSError):
-    pass
-seconds, pids = float(sys.argv[1]), [int(p) for p in sys.argv[2:]]
-for p in pids:
-    os.kill(p, signal.SIGSTOP)
-time.sleep(seconds)
-for p in pids:
-    os.kill(p, signal.SIGCONT)
-"""
-
-
 @pytest.mark.simavr
 def test_a_whole_machine_stop_is_not_charged_to_the_hosts_lease():
     """A VM's vCPUs can stop for seconds: then the board's clock (the simavr harness), the
@@ -273,10 +259,7 @@ def test_a_whole_machine_stop_is_not_charged_to_the_hosts_lease():
             th.start()
             time.sleep(0.5)
             paused.set()
-            subprocess.run(
-                [sys.executable, "-c", _STOP_ALL, "3.0", str(link.pid), str(backend.proc.pid)],
-                check=True, timeout=30,
-            )  # fmt: skip
+            stop_for(3.0, link.pid, backend.proc.pid)
             time.sleep(0.6)  # the host comes back last
             paused.clear()
             time.sleep(0.5)

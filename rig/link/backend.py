@@ -240,12 +240,20 @@ def start_backend(
     line "pty": simavr on a pseudo-terminal, the emulator in this process (its `.emulator`
     reachable, for tests); "tcp": either in a process of its own on a loopback TCP line
     (what the virtual rig's runs use)."""
-    if kind not in ("auto", "simavr", "emulator"):
-        raise ValueError(f"unknown backend {kind!r} (auto, simavr or emulator)")
     if line not in ("pty", "tcp"):
         raise ValueError(f"line must be 'pty' or 'tcp', not {line!r}")
-    if kind == "emulator" or (kind == "auto" and toolchain_missing()):
+    if resolve_kind(kind) == "emulator":
         return EmulatorProcessBackend(**kwargs) if line == "tcp" else EmulatorBackend(**kwargs)
-    if kind == "simavr" and toolchain_missing():
+    if toolchain_missing():
         raise RunFailed(f"simavr back end needs: {toolchain_missing()} (make setup installs it)")
     return SimavrBackend(line=line, **kwargs)
+
+
+def resolve_kind(kind: str) -> str:
+    """ "simavr" or "emulator" for kind "auto" | "simavr" | "emulator" (auto = simavr when
+    the toolchain is installed)."""
+    if kind not in ("auto", "simavr", "emulator"):
+        raise ValueError(f"unknown backend {kind!r} (auto, simavr or emulator)")
+    if kind == "auto":
+        return "emulator" if toolchain_missing() else "simavr"
+    return kind

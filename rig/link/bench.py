@@ -65,7 +65,7 @@ def _load_context(before: list[int] | None) -> dict:
 
 
 def run(args) -> dict:
-    from rig.link.backend import start_backend, toolchain_missing
+    from rig.link.backend import resolve_kind, start_backend
     from rig.link.link import ValveLink
 
     if args.seconds <= 0 or not 0 <= args.hz <= 500 or args.rtt_hz <= 0:
@@ -79,7 +79,7 @@ def run(args) -> dict:
         # the emulator in a process of its own (as the runs have it): inside this one, the
         # load on the measuring process would stop the board too. simavr on its pty, the
         # line firmware/README.md's numbers were measured on
-        emulator = args.backend == "emulator" or (args.backend == "auto" and toolchain_missing())
+        emulator = resolve_kind(args.backend) == "emulator"
         backend = start_backend(args.backend, line="tcp" if emulator else "pty")
         port, kind = backend.port, backend.kind
     try:

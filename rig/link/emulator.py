@@ -727,11 +727,9 @@ def serve(argv: list[str]) -> int:
     if argv != ["--serve"]:
         print("usage: python -m rig.link.emulator --serve", file=sys.stderr)
         return 2
-    if not os.environ.get("SOFTBEND_SIM_NO_RT"):
-        try:
-            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-        except (AttributeError, PermissionError, OSError):
-            pass  # not permitted: run at normal priority
+    from rig.link.priority import ask_for_priority
+
+    ask_for_priority("SOFTBEND_SIM_NO_RT")  # the harness's opt-out
     emu = Emulator().start(line="tcp")
     print(f"LINE {emu.port}", flush=True)
     try:
@@ -742,12 +740,11 @@ def serve(argv: list[str]) -> int:
             if f[0] == "Q":
                 break
             if f[0] == "P":
-                with emu._lock:
-                    duty = emu.out / hw.PWM_COUNTS
-                    changed = emu._out_changed_at
-                # the harness's fields: duty, OCR1A, ICR1, TCCR1A, changed (monotonic), sim s
-                print(f"PWM {duty:.9f} {emu.out} {hw.PWM_COUNTS} 0 {changed:.6f} "
-                      f"{changed - emu._t0:.6f}", flush=True)  # fmt: skip
+                changed = emu.pwm_changed_at()
+                # the harness's fields: duty, OCR1A, ICR1, TCCR1A (no timer here: 0),
+                # changed (monotonic), changed (board time)
+                print(f"PWM {emu.pwm_duty():.9f} 0 0 0 {changed:.6f} {changed - emu._t0:.6f}",
+                      flush=True)  # fmt: skip
             elif f[0] == "A" and len(f) == 3 and f[1] in ("0", "1"):
                 emu.set_analog_mV(int(f[1]), float(f[2]))
                 print(f"OK {emu._now_ms() / 1000:.6f}", flush=True)

@@ -51,6 +51,7 @@ from collections.abc import Callable
 from multiprocessing.connection import Connection
 
 from rig.link.link import DeviceError, LinkError
+from rig.link.priority import ask_for_priority
 from rig.link.protocol import RT_VENT, Telemetry
 
 __all__ = ["LinkProcess", "ask_for_priority"]
@@ -393,24 +394,6 @@ def _portable(exc: BaseException) -> BaseException:
     if isinstance(exc, LinkError):
         return LinkError(str(exc))
     return LinkError(f"link process: {type(exc).__name__}: {exc}")
-
-
-def ask_for_priority() -> str:
-    """Real-time round-robin at the lowest priority where permitted (root, CAP_SYS_NICE or
-    an rtprio limit; SOFTBEND_LINK_NO_RT=1 opts out), else the host's own priority.
-
-    Measured on a loaded 2-core machine: a process at normal priority that sleeps 10 ms at
-    a time woke more than 0.1 s late, and link processes wrote nothing for 0.6-1.1 s (the
-    firmware vents at 0.5 s), while one at SCHED_RR never woke 0.1 s late. This process
-    sleeps almost all the time (a few percent of a core), so it takes little from others;
-    the kernel's real-time throttling bounds it all the same. Its threads inherit it."""
-    if os.environ.get("SOFTBEND_LINK_NO_RT"):
-        return "normal (SOFTBEND_LINK_NO_RT)"
-    try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-        return "SCHED_RR 1"
-    except (AttributeError, PermissionError, OSError):
-        return "normal (no permission for real-time priority)"
 
 
 def serve(fd: int, port: str, baud: int, timeout_s, reset_wait_s, heartbeat_s) -> int:

@@ -271,3 +271,18 @@ def test_a_whole_machine_stop_is_not_charged_to_the_hosts_lease():
             link.vent()
     finally:
         backend.stop()
+
+
+def test_the_emulator_process_answers_a_bad_control_line_with_err_and_runs_on():
+    """Its control commands are the simavr harness's; a malformed one is one ERR line, as
+    the harness gives, and changes nothing."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "rig.link.emulator", "--serve"],
+        input="A 0 abc\nA 0 nan\nA 5 1\nZ\nA 1 100\nQ\n",
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    lines = proc.stdout.splitlines()
+    assert proc.returncode == 0, proc.stderr
+    assert lines[0].startswith("LINE socket://127.0.0.1:")
+    assert lines[1:5] == ["ERR unknown control command"] * 4
+    assert lines[5].startswith("OK ")

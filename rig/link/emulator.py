@@ -718,6 +718,13 @@ class Emulator:
         return written
 
 
+def _is_number(text: str) -> bool:
+    try:
+        return float(text) == float(text)  # not NaN
+    except ValueError:
+        return False
+
+
 def serve(argv: list[str]) -> int:
     """`python -m rig.link.emulator --serve`: the board in a process of its own on a TCP
     line, controlled like the simavr harness (stdin: P, A CH MV, T, Q; it quits when stdin
@@ -745,7 +752,7 @@ def serve(argv: list[str]) -> int:
                 # changed (monotonic), changed (board time)
                 print(f"PWM {emu.pwm_duty():.9f} 0 0 0 {changed:.6f} {changed - emu._t0:.6f}",
                       flush=True)  # fmt: skip
-            elif f[0] == "A" and len(f) == 3 and f[1] in ("0", "1"):
+            elif f[0] == "A" and len(f) == 3 and f[1] in ("0", "1") and _is_number(f[2]):
                 emu.set_analog_mV(int(f[1]), float(f[2]))
                 print(f"OK {emu._now_ms() / 1000:.6f}", flush=True)
             elif f[0] == "T":

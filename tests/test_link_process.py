@@ -78,13 +78,22 @@ def test_the_link_process_speaks_the_valvelinks_api(kind):
 
 
 def _hold_the_interpreter_lock(seconds: float) -> float:
-    """One C call that keeps the GIL (big-integer power): no other thread of this process
-    runs until it returns, as a busy host's long call would."""
+    """One C call that keeps the GIL (a big-integer power) for about 1.5 x `seconds`: no
+    other thread of this process runs until it returns, as a busy host's long call would.
+    (A loop of growing powers let the heartbeat thread in between its calls: under load
+    the gaps came out under the watchdog's 0.5 s.) Sized from the quickest of three short
+    calls: Karatsuba time grows as n ** 1.585."""
+    n, t = 20_000, 0.0
+    while t < 0.02:
+        n *= 2
+        t = min(_timed_power(n) for _ in range(3))
+    n = int(n * (1.5 * seconds / t) ** (1 / 1.585))
+    return _timed_power(n)
+
+
+def _timed_power(n: int) -> float:
     t0 = time.monotonic()
-    n = 200_000
-    while time.monotonic() - t0 < seconds:
-        _ = 7**n  # noqa: F841 (the point is the time it holds the lock)
-        n = int(n * 1.5)
+    _ = 7**n  # noqa: F841 (the point is the time it holds the lock)
     return time.monotonic() - t0
 
 

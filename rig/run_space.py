@@ -115,23 +115,6 @@ def disk_full_error(folder: str | os.PathLike, what: str) -> DiskFull:
     )
 
 
-def _plan_object(plan):
-    """A rig.plans.Plan from a Plan or its to_dict(); None when it is not a plan."""
-    from rig.plans import Plan
-
-    if plan is None or isinstance(plan, Plan):
-        return plan
-    if not isinstance(plan, dict) or not plan:
-        return None
-    try:
-        from dataclasses import fields
-
-        names = {f.name for f in fields(Plan)}
-        return Plan.from_dict({k: v for k, v in plan.items() if k in names or k == "kind"})
-    except Exception:
-        return None
-
-
 def frame_bytes_of(rig: dict | None) -> int:
     """A bound on one frame's PNG: the raw size of the camera's image (PNG of a camera
     image is smaller: 40 % of raw for the virtual rig's noisy frames, measured)."""
@@ -148,11 +131,12 @@ def frame_bytes_of(rig: dict | None) -> int:
 def estimate_run_bytes(
     plan, *, frame_bytes: int | None = None, rig: dict | None = None, manifest_bytes: int = 8192
 ) -> dict:
-    """What a run of `plan` (a Plan or its to_dict()) writes, in bytes: samples (sample_hz x
+    """What a run of `plan` (a rig.plans.Plan, or anything with its estimate(), sample_hz
+    and frames; rig.runs takes its to_dict() too) writes, in bytes: samples (sample_hz x
     the plan's worst-case duration x SAMPLE_ROW_BYTES), steps, frames (one per step when
     frames are on; frame_bytes, else the raw size of the rig's camera image), and the fixed
     part (manifest twice while it is replaced, events, the reserve), with SPACE_MARGIN."""
-    p = _plan_object(plan)
+    p = plan if hasattr(plan, "estimate") else None
     samples = steps = frames = events = 0
     if p is not None:
         try:

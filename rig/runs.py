@@ -43,6 +43,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from rig import run_space
 from rig.errors import RunFailed
 from rig.run_space import (  # noqa: F401  (the public names stay importable from here)
     DEFAULT_FRAME_SIZE,
@@ -57,11 +58,8 @@ from rig.run_space import (  # noqa: F401  (the public names stay importable fro
     NotEnoughSpace,
     _check_writable,
     _is_full,
-    _plan_object,
     _write_all,
-    check_space,
     disk_full_error,
-    estimate_run_bytes,
     frame_bytes_of,
     free_bytes,
     human_bytes,
@@ -70,6 +68,33 @@ from rig.run_space import (  # noqa: F401  (the public names stay importable fro
 )
 
 SCHEMA_VERSION = 1
+
+
+def _plan_object(plan):
+    """A rig.plans.Plan from a Plan or its to_dict(); None when it is not a plan."""
+    from dataclasses import fields
+
+    from rig.plans import Plan
+
+    if plan is None or isinstance(plan, Plan):
+        return plan
+    if not isinstance(plan, dict) or not plan:
+        return None
+    try:
+        names = {f.name for f in fields(Plan)}
+        return Plan.from_dict({k: v for k, v in plan.items() if k in names or k == "kind"})
+    except Exception:
+        return None
+
+
+def estimate_run_bytes(plan, **kw) -> dict:
+    """rig.run_space.estimate_run_bytes of a Plan or its to_dict()."""
+    return run_space.estimate_run_bytes(_plan_object(plan), **kw)
+
+
+def check_space(parent, plan, **kw) -> dict:
+    """rig.run_space.check_space of a Plan or its to_dict() (NotEnoughSpace when it cannot fit)."""
+    return run_space.check_space(parent, _plan_object(plan), **kw)
 
 
 def run_kinds() -> tuple:

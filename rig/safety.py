@@ -62,7 +62,7 @@ def classify_exception(exc: BaseException) -> str:
     for every link error (a refusal, a timeout and a lost port are different things)."""
     from rig.devices import DeviceError
     from rig.link.link import LinkError
-    from rig.runs import DiskFull
+    from rig.run_space import DiskFull
 
     if isinstance(exc, DiskFull):
         return str(exc)  # "disk full: no space left on MOUNT (...) while writing FILE"

@@ -73,12 +73,13 @@ class Sim:
 
 
 class Port:
-    """Raw serial with a reader thread that keeps every byte."""
+    """Raw serial (pyserial's socket:// line to the harness) with a reader thread that
+    keeps every byte."""
 
-    def __init__(self, path: str):
+    def __init__(self, url: str):
         import serial
 
-        self.s = serial.Serial(path, 115200, timeout=0.05, write_timeout=60)
+        self.s = serial.serial_for_url(url, timeout=0.05, write_timeout=60)
         self.buf = bytearray()
         self.lock = threading.Lock()
         self.stop = False
@@ -134,7 +135,11 @@ def sim():
 
     make("all")
     make("sim-build")
-    backend = start_backend("simavr")
+    # loopback TCP, not a pty: a pty's writes wait for a kernel worker at normal priority,
+    # which a loaded machine starved past the 500 ms watchdog mid-flood (the firmware then
+    # vented, rightly, for a silence the test did not mean); TCP delivers in the writer's
+    # own (real-time) context
+    backend = start_backend("simavr", line="tcp")
     yield backend
     backend.stop()
 
@@ -154,19 +159,24 @@ LINE_BYTES_PER_S = 16e6 / 1500  # the harness feeds simavr one byte per 93.75 us
 
 
 # The flood's writer: a process of its own at real-time priority where permitted (as the
-# simavr harness is), opening the same pty. A writer in this (normal-priority) process was
-# starved for more than the 500 ms watchdog on a loaded machine: the line fell silent
-# mid-flood and the firmware vented, rightly, for a silence the test did not mean.
+# simavr harness is), writing on this test's own connection to the harness (the socket's
+# fd passed down: the harness takes one host at a time). A writer in this
+# (normal-priority) process was starved for more than the 500 ms watchdog on a loaded
+# machine: the line fell silent mid-flood and the firmware vented, rightly, for a silence
+# the test did not mean.
 _WRITER = """
-import os, sys
+import os, select, sys
 from rig.link.priority import ask_for_priority
 ask_for_priority(None)
 data = sys.stdin.buffer.read()
-fd = os.open(sys.argv[1], os.O_WRONLY | os.O_NOCTTY)
+fd = int(sys.argv[1])  # non-blocking, shared with the test's reader: wait, never block
 view = memoryview(data)
 while view:
-    view = view[os.write(fd, view):]
-os.close(fd)
+    select.select([], [fd], [], 1.0)
+    try:
+        view = view[os.write(fd, view):]
+    except BlockingIOError:
+        pass
 """
 
 
@@ -181,7 +191,10 @@ def _flood(port: Port, data: bytes, seconds: float, during=None, tail: bytes = b
     n = int(seconds * LINE_BYTES_PER_S)
     blob = (data * (n // len(data) + 1))[:n] + tail
     timer = threading.Timer(during[0], during[1]) if during else None
-    writer = subprocess.Popen([sys.executable, "-c", _WRITER, port.s.port], stdin=subprocess.PIPE)
+    fd = port.s._socket.fileno()  # pyserial's socket:// object keeps its socket here
+    writer = subprocess.Popen(
+        [sys.executable, "-c", _WRITER, str(fd)], stdin=subprocess.PIPE, pass_fds=(fd,)
+    )
     if timer:
         timer.start()
     try:

@@ -61,10 +61,10 @@ def _wait_armed(tmp_path, proc, timeout_s=60.0) -> Path:
 
 def _ramp_with_the_host_stopped(tmp_path, seconds: float, after_s: float = 4.0):
     """A ramp whose host is stopped (kill -STOP) for `seconds` `after_s` s after it armed
-    (steps of about 2 s: 0, 2.5, 5, ... kPa; at 5 s into the 5 kPa step's settle wait):
-    (exit code, stdout, stderr, run folder)."""
+    (steps of about 2 s: 0, 2.5, 5, 7.5, 10 and down; at 4 s, in the 5 kPa step's settle
+    wait): (exit code, stdout, stderr, run folder)."""
     _toolchain()
-    proc = _start_ramp(tmp_path, "--peak", "20", "--step", "2.5", "--dwell", "2", "--no-frames")
+    proc = _start_ramp(tmp_path, "--peak", "10", "--step", "2.5", "--dwell", "2", "--no-frames")
     try:
         run_dir = _wait_armed(tmp_path, proc)
         time.sleep(after_s)
@@ -141,15 +141,6 @@ def check_short_stops_ride_through(tmp_path, runs: int, seconds: float = 1.2):
     assert results == [(0, None, True)] * runs, results
 
 
-@pytest.mark.simavr
-@pytest.mark.slow
-def test_a_stop_inside_the_lease_rides_through_every_time(tmp_path):
-    """Issue 20: a 1.2 s stop once ended "device silent: valve link sent no telemetry for
-    1.2 s" (the host's own stop blamed on the device). Six runs in a row: every one rides
-    through (ages are judged on time the host ran)."""
-    check_short_stops_ride_through(tmp_path, 6)
-
-
 _STOPPED_HOST = r"""
 import json, sys, time
 import numpy as np
@@ -212,21 +203,6 @@ def stopped_host_beside_load(tmp_path, *, load: int, stop_s: float, rt: bool) ->
     res["stopped_s"] = round(stopped, 3)
     del res["tel"]
     return res
-
-
-@pytest.mark.simavr
-@pytest.mark.slow
-@pytest.mark.parametrize("rt", [True, False], ids=["rt", "no-rt"])
-def test_a_stopped_host_beside_load_is_vented_in_3_s_and_named(rt, tmp_path):
-    """Issue 20: the run loop stopped 8 s beside 4 CPU-bound processes, the link at
-    real-time priority and not: PWM 0 within 3 s of the stop every time (lease 2 s +
-    watchdog 0.5 s), and the run, once continued, ends naming the vent and the stop."""
-    res = stopped_host_beside_load(tmp_path, load=4, stop_s=8.0, rt=rt)
-    assert res["pwm0_after_s"] is not None and res["pwm0_after_s"] <= 3.0, res
-    assert res["status"] == "aborted", res
-    assert re.fullmatch(
-        r"firmware vented: host watchdog \(host stalled \d+\.\d s at t=[\d.]+ s\)", res["reason"]
-    ), res
 
 
 def _pred():

@@ -4,8 +4,7 @@ Every import counts, also one inside a function (a "lazy" import that dodges a c
 run time is still a circle in the design), except those under `if TYPE_CHECKING:`.
 `from pkg import name` is an edge to the submodule pkg.name when there is one, else to pkg
 (its __init__). Asserted: no cycle within simulator/ or vision/, and neither imports rig/
-(ARCHITECTURE.md: data flows one way). Cycles within rig/ are listed as an expected
-failure for now (others are untangling them) and become a hard failure once none is left.
+(ARCHITECTURE.md: data flows one way), and no cycle within rig/ either.
 """
 
 from __future__ import annotations
@@ -167,5 +166,4 @@ def test_imports_nothing_from_rig(pkg):
 
 def test_no_import_cycle_within_rig():
     found = cycles(within(GRAPH, "rig"))
-    if found:
-        pytest.xfail(f"{len(found)} import cycle(s) in rig/ (being removed): {_show(found)}")
+    assert not found, f"import cycle(s) in rig/: {_show(found)}"

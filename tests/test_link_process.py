@@ -259,7 +259,9 @@ def test_a_whole_machine_stop_is_not_charged_to_the_hosts_lease(stream_hz):
     link process and the host all stop. The link must not count that time against the
     host's lease: the host, at normal priority, gets the CPU back later than the real-time
     link and harness, and a lease charged for the stop would run out before its next
-    renewal. Here the link and the harness stop for 3 s, the host's renewals for 3.6 s. The
+    renewal. Here the link and the harness stop for 3.5 s, the host's renewals for 4.1 s,
+    with a 3 s lease (charged for the stop it would run out mid-stop; not charged, the host
+    has 2.4 s of margin for its normal-priority thread on a loaded machine). The
     link measures the stop on the board's clock (a probe heartbeat's t=), with telemetry
     streaming too (lines the board sends as it resumes must not be taken for the clock
     before the stop)."""
@@ -276,14 +278,14 @@ def test_a_whole_machine_stop_is_not_charged_to_the_hosts_lease(stream_hz):
             def renew():
                 while not done.is_set():
                     if not paused.is_set():
-                        link.renew_lease(2.0)
+                        link.renew_lease(3.0)
                     time.sleep(0.1)
 
             th = threading.Thread(target=renew, daemon=True)
             th.start()
             time.sleep(0.5)
             paused.set()
-            stop_for(3.0, link.pid, backend.proc.pid)
+            stop_for(3.5, link.pid, backend.proc.pid)
             time.sleep(0.6)  # the host comes back last
             paused.clear()
             time.sleep(0.5)
@@ -291,7 +293,7 @@ def test_a_whole_machine_stop_is_not_charged_to_the_hosts_lease(stream_hz):
             done.set()
             th.join(2)
             assert status["state"] == "ARMED" and not status["fault_names"], status
-            assert link.stats["lease_extended_s"] >= 2.5, link.stats
+            assert link.stats["lease_extended_s"] >= 3.0, link.stats
             link.vent()
     finally:
         backend.stop()

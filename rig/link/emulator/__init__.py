@@ -314,10 +314,3 @@ class Emulator(Firmware):
             return 0
         del self.tx[:written]
         return written
-
-
-def serve(argv: list[str]) -> int:
-    """`python -m rig.link.emulator --serve ...` (rig/link/emulator/__main__.py)."""
-    from rig.link.emulator.__main__ import serve as _serve
-
-    return _serve(argv)

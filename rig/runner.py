@@ -303,11 +303,15 @@ class Runner(RunShutdown):
         (for the host watchdog) that it did write in time, so the line or the controller
         delayed what it wrote."""
         stall = self.stall_watch.recent(CAUSE_WINDOW_S)
+        gap = self._loop_gap
+        if gap and time.monotonic() - gap[2] > CAUSE_WINDOW_S:
+            gap = None
+        # both seen (a loaded machine stalls the host briefly while the loop is held up):
+        # the longer one is what outlasted the lease
+        if gap and not (stall and stall.gap_s >= gap[1]):
+            return f"the run loop was held up {gap[1]:.1f} s at t={gap[0]:.1f} s"
         if stall:
             return stall.describe()
-        gap = self._loop_gap
-        if gap and time.monotonic() - gap[2] <= CAUSE_WINDOW_S:
-            return f"the run loop was held up {gap[1]:.1f} s at t={gap[0]:.1f} s"
         silence = getattr(self._link(), "longest_tx_silence", None)
         if silence is not None and "host-watchdog" in (faults or ()):
             s = silence(CAUSE_WINDOW_S)

@@ -24,8 +24,11 @@ def backend(request):
     yield from started_backend(request.param, line="tcp")
 
 
-def _session(port: str, steps: list[tuple[str, float]]) -> str:
-    """Type each line, wait the seconds after it; the whole output."""
+def _session(port: str, steps: list[tuple[str, float | str]]) -> str:
+    """Type each line, then wait: the seconds given, or (a string) until the output shows
+    it (at most 20 s: the console, not the test's clock, is what is judged); the output."""
+    import threading
+
     proc = subprocess.Popen(
         [sys.executable, "-c", CODE, "console", port, "--quiet-telemetry"],
         stdin=subprocess.PIPE,
@@ -33,13 +36,24 @@ def _session(port: str, steps: list[tuple[str, float]]) -> str:
         stderr=subprocess.PIPE,
         text=True,
     )
-    for text, wait_s in steps:
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")))
+    reader.start()
+    for text, wait in steps:
         proc.stdin.write(text + "\n")
         proc.stdin.flush()
-        time.sleep(wait_s)
-    out, err = proc.communicate(timeout=30)
+        if isinstance(wait, str):
+            deadline = time.monotonic() + 20.0
+            while wait not in "".join(lines) and time.monotonic() < deadline:
+                time.sleep(0.05)
+        else:
+            time.sleep(wait)
+    proc.stdin.close()
+    err = proc.stderr.read()
+    proc.wait(timeout=30)
+    reader.join(5)
     assert proc.returncode == 0, err
-    return out
+    return "".join(lines)
 
 
 def test_help_and_the_forms_people_type(backend):
@@ -65,9 +79,10 @@ def test_armed_device_stays_alive_while_a_person_types_slowly(backend):
 
 
 def test_watchdog_trip_is_shown_and_the_real_state_reported_on_quit(backend):
-    out = _session(backend.port, [("ARM", 0), ("SET C 30", 0), ("hb off", 1.5), ("quit", 0)])
+    trip = "(device now FAULT (host-watchdog)"
+    out = _session(backend.port, [("ARM", 0), ("SET C 30", 0), ("hb off", trip), ("quit", 0)])
     assert "automatic heartbeats and status polls off" in out
-    assert "(device now FAULT (host-watchdog)" in out, out
+    assert trip in out, out
     assert "closed: device FAULT (host-watchdog), valve vented" in out
     assert backend.pwm_duty() == 0.0
     _session(backend.port, [("CLR", 0), ("quit", 0)])

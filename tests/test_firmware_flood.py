@@ -163,13 +163,17 @@ LINE_BYTES_PER_S = 16e6 / 1500  # the harness feeds simavr one byte per 93.75 us
 # fd passed down: the harness takes one host at a time). A writer in this
 # (normal-priority) process was starved for more than the 500 ms watchdog on a loaded
 # machine: the line fell silent mid-flood and the firmware vented, rightly, for a silence
-# the test did not mean.
+# the test did not mean. It starts, takes its bytes and says "ready" before the test's last
+# request: a Python start-up on a loaded machine can itself outlast the watchdog.
 _WRITER = """
 import os, select, sys
 from rig.link.priority import ask_for_priority
 ask_for_priority(None)
-data = sys.stdin.buffer.read()
 fd = int(sys.argv[1])  # non-blocking, shared with the test's reader: wait, never block
+n = int(sys.stdin.buffer.readline())
+data = sys.stdin.buffer.read(n)
+print("ready", flush=True)
+sys.stdin.buffer.readline()  # go
 view = memoryview(data)
 while view:
     select.select([], [fd], [], 1.0)
@@ -180,31 +184,48 @@ while view:
 """
 
 
-def _flood(port: Port, data: bytes, seconds: float, during=None, tail: bytes = b""):
+class Flood:
     """`seconds` of line time of data (repeated as needed), then `tail`, written by a
-    real-time writer process. The pty takes much of it at once and the harness delivers it
-    at line rate, so `during` = (t, fn) runs fn from a timer t seconds after the flood
-    began to arrive."""
-    import subprocess
-    import sys
+    real-time writer process that is started and loaded here and writes on go(). The
+    socket takes the bytes at once and the harness delivers them at line rate, so
+    `during` = (t, fn) runs fn from a timer t seconds after go()."""
 
-    n = int(seconds * LINE_BYTES_PER_S)
-    blob = (data * (n // len(data) + 1))[:n] + tail
-    timer = threading.Timer(during[0], during[1]) if during else None
-    fd = port.s._socket.fileno()  # pyserial's socket:// object keeps its socket here
-    writer = subprocess.Popen(
-        [sys.executable, "-c", _WRITER, str(fd)], stdin=subprocess.PIPE, pass_fds=(fd,)
-    )
-    if timer:
-        timer.start()
-    try:
-        writer.communicate(blob, timeout=seconds * 3 + 60)
-        assert writer.returncode == 0, f"the flood writer exited {writer.returncode}"
-    finally:
-        if writer.poll() is None:
-            writer.kill()
-        if timer:
-            timer.join()
+    def __init__(self, port: Port, data: bytes, seconds: float, tail: bytes = b""):
+        import subprocess
+        import sys
+
+        n = int(seconds * LINE_BYTES_PER_S)
+        blob = (data * (n // len(data) + 1))[:n] + tail
+        self.seconds = seconds
+        fd = port.s._socket.fileno()  # pyserial's socket:// object keeps its socket here
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _WRITER, str(fd)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            pass_fds=(fd,),
+        )
+        try:
+            self.proc.stdin.write(b"%d\n" % len(blob) + blob)
+            self.proc.stdin.flush()
+            assert self.proc.stdout.readline().strip() == b"ready", "the flood writer died"
+        except BaseException:
+            self.proc.kill()
+            raise
+
+    def go(self, during=None) -> None:
+        timer = threading.Timer(during[0], during[1]) if during else None
+        try:
+            self.proc.stdin.write(b"go\n")
+            self.proc.stdin.close()
+            if timer:
+                timer.start()
+            rc = self.proc.wait(timeout=self.seconds * 3 + 60)
+            assert rc == 0, f"the flood writer exited {rc}"
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+            if timer:
+                timer.join()
 
 
 def _run_flood_kind(backend, kind: str, seconds: float):
@@ -220,14 +241,17 @@ def _run_flood_kind(backend, kind: str, seconds: float):
         resets0 = sim.time()["resets"]
         # 1. host silence: the last valid frame is the HB before the flood, or the flood's
         #    last frame; the vent follows 500 ms + at most 2 ticks after it in MCU time
+        # valid frames: end any torn frame, then one whole valid frame, the last valid byte
+        # (written by the flood's writer: a late write from here would be a silence)
+        flood = Flood(
+            port, data, seconds, tail=b"\n" + frame("999 HB") if kind == "valid_frames" else b""
+        )
         _arm(port, sim, 1)
         port.request(10, "HB")
         last_valid = sim.time()["rx_last_s"]
         slip0 = sim.time()["slip_s"]
         mark = len(port.buf)
-        # valid frames: end any torn frame, then one whole valid frame, the last valid byte
-        # (written by the flood's writer: a late write from here would be a silence)
-        _flood(port, data, seconds, tail=b"\n" + frame("999 HB") if kind == "valid_frames" else b"")
+        flood.go()
         idle = sim.wait_rx_idle()
         if kind == "valid_frames":
             last_valid = idle["rx_last_s"]
@@ -239,14 +263,10 @@ def _run_flood_kind(backend, kind: str, seconds: float):
         assert "state=F faults=01 " in st, st
         good, bad = _lines_are_whole(bytes(port.buf[mark:]))
         # 2. overpressure during the flood: 45 kPa on A0, vented within 10 ms (MCU time)
+        flood = Flood(port, data, min(seconds, 1.0))
         _arm(port, sim, 20)
         applied = {}
-        _flood(
-            port,
-            data,
-            min(seconds, 1.0),
-            during=(0.2, lambda: applied.setdefault("t", sim.set_a0(MON_45_KPA_MV))),
-        )
+        flood.go(during=(0.2, lambda: applied.setdefault("t", sim.set_a0(MON_45_KPA_MV))))
         sim.wait_rx_idle()
         assert wait_for(lambda: sim.pwm()[0] == 0.0, 2.0)
         over_ms = (sim.pwm()[1] - applied["t"]) * 1000

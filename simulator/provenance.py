@@ -10,7 +10,16 @@ import hashlib
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SCRIPTS = ("bench.py", "fit.py", "provenance.py")  # run the model, are not the model
+# run the model or read its results, are not the model (no recorded number depends on them)
+SCRIPTS = (
+    "bench.py",
+    "fit.py",
+    "provenance.py",
+    "inverse.py",
+    "targets.py",
+    "layouts.py",
+    "design_bench.py",
+)
 SCRIPT_PREFIXES = ("reproduce", "identify", "sweep")
 
 

@@ -128,6 +128,10 @@ def run(args) -> int:
         trace_limit=not args.no_trace_limit,
     )
     doc = res.to_dict()
+    from simulator.targets import station_angles  # the angle at every ring of cells
+
+    for i, point in enumerate(doc["points"]):
+        point["stations"] = station_angles(res, i)
     if args.vtu:
         from simulator.output import write_vtu
 

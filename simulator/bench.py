@@ -46,6 +46,51 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+class _TimedLU:
+    """An LU whose solves are timed (the rest passes through)."""
+
+    def __init__(self, lu, clock: dict) -> None:
+        self._lu, self._clock = lu, clock
+
+    def solve(self, b):
+        t0 = time.process_time()
+        try:
+            return self._lu.solve(b)
+        finally:
+            self._clock["solve_s"] += time.process_time() - t0
+            self._clock["solves"] += 1
+
+    def __getattr__(self, name):
+        return getattr(self._lu, name)
+
+
+class linear_algebra_clock:
+    """Within it, the CPU seconds of every sparse factorisation and triangular solve of the
+    simulator (simulator.solver.factorize, patched): the path's linear-algebra floor, the
+    time no faster assembly or fewer Python steps can go below with the same Newton
+    iterations and the same LU."""
+
+    def __enter__(self) -> dict:
+        from simulator import solver
+
+        self._solver, self._orig = solver, solver.factorize
+        self.clock = {"factorize_s": 0.0, "factorizations": 0, "solve_s": 0.0, "solves": 0}
+        clock, orig = self.clock, self._orig
+
+        def timed(*a, **kw):
+            t0 = time.process_time()
+            lu = orig(*a, **kw)
+            clock["factorize_s"] += time.process_time() - t0
+            clock["factorizations"] += 1
+            return _TimedLU(lu, clock)
+
+        solver.factorize = timed
+        return clock
+
+    def __exit__(self, *exc) -> None:
+        self._solver.factorize = self._orig
+
+
 def _rss_MB(who=resource.RUSAGE_SELF) -> float:
     return resource.getrusage(who).ru_maxrss / 1024.0  # kB on Linux
 
@@ -73,6 +118,11 @@ def bench_path(solve=None, params=None, profile=False, heap=False) -> dict:
         solve(params, PATH_PRESSURES_KPA)
         heap_peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
+    floor = None
+    if solve is real_solve:
+        with linear_algebra_clock() as clock:
+            _, wall3, cpu3 = _timed(solve, params, PATH_PRESSURES_KPA)
+        floor = clock["factorize_s"] + clock["solve_s"]
     pts = list(getattr(res, "points", []) or [])
     out = {
         "path_design": params,
@@ -91,6 +141,11 @@ def bench_path(solve=None, params=None, profile=False, heap=False) -> dict:
         "path_angle_deg_at_30kPa": next(
             (round(p.angle_deg, 3) for p in pts if abs(p.pressure_kPa - 30.0) < 1e-9), None
         ),
+        # CPU seconds of the LU factorisations and solves of one more run of the path, and
+        # their share of its CPU time: what the path costs with nothing but linear algebra
+        "path_linear_algebra_floor_s": round(floor, 3) if floor is not None else None,
+        "path_linear_algebra_share": round(floor / cpu3, 3) if floor is not None else None,
+        "path_linear_algebra_detail": clock if floor is not None else None,
         "path_heap_peak_MB": round(heap_peak / 2**20, 1) if heap_peak is not None else None,
         "rss_before_path_MB": round(rss_before, 1),
         "process_peak_rss_MB": round(rss_path, 1),
@@ -104,11 +159,15 @@ _ONE_THREAD_SCRIPT = """
 import json, sys, time
 from simulator import Design, solve_path
 params, pressures = json.loads(sys.argv[1]), json.loads(sys.argv[2])
+from simulator.bench import linear_algebra_clock
 solve_path(Design(**params), [0.0, 1.0])  # first-call costs (imports, caches) out of the way
 t0, c0 = time.perf_counter(), time.process_time()
 res = solve_path(Design(**params), pressures)
-print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
-                  "converged": res.converged}))
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+with linear_algebra_clock() as clock:
+    solve_path(Design(**params), pressures)
+print(json.dumps({"wall_s": wall, "cpu_s": cpu, "converged": res.converged,
+                  "floor_s": clock["factorize_s"] + clock["solve_s"]}))
 """
 
 
@@ -139,6 +198,7 @@ def bench_path_one_thread(params=None) -> dict:
     return {
         "path_one_thread_wall_s": round(doc["wall_s"], 3),
         "path_one_thread_cpu_s": round(doc["cpu_s"], 3),
+        "path_one_thread_linear_algebra_floor_s": round(doc["floor_s"], 3),
     }
 
 

@@ -298,27 +298,50 @@ def describe(pred: dict, spec: TargetSpec, label: str = "") -> dict:
 
 
 def _runner(workers: int, dask):
-    """map(fn, [args...]) -> results in order, over local spawned workers or Dask."""
+    """run(fn, jobs, done) -> results in the jobs' order, over local spawned workers, Dask
+    or this process; done(i, result) is called as each finishes (progress)."""
     if dask is not None:
-        from distributed import Client
+        from distributed import Client, as_completed
 
         client = Client(dask, timeout="10s") if isinstance(dask, str) else dask
 
-        def run(fn, jobs):
+        def run(fn, jobs, done):
             futs = [client.submit(fn, *a, pure=False) for a in jobs]
-            return client.gather(futs)
+            index = {f.key: i for i, f in enumerate(futs)}
+            out = [None] * len(jobs)
+            for f in as_completed(futs):
+                i = index[f.key]
+                out[i] = f.result()
+                done(i, out[i])
+            return out
 
         return run, (client.close if isinstance(dask, str) else (lambda: None))
     if workers <= 1:
-        return (lambda fn, jobs: [fn(*a) for a in jobs]), (lambda: None)
+
+        def run_here(fn, jobs, done):
+            out = []
+            for i, a in enumerate(jobs):
+                out.append(fn(*a))
+                done(i, out[-1])
+            return out
+
+        return run_here, (lambda: None)
+    import concurrent.futures as cf
+
     from simulator.sweep import worker_pool
 
     pool = worker_pool(workers)
 
-    def run(fn, jobs):
-        return list(pool.map(fn, *zip(*jobs))) if jobs else []
+    def run_pool(fn, jobs, done):
+        futs = {pool.submit(fn, *a): i for i, a in enumerate(jobs)}
+        out = [None] * len(jobs)
+        for f in cf.as_completed(futs):
+            i = futs[f]
+            out[i] = f.result()
+            done(i, out[i])
+        return out
 
-    return run, (lambda: pool.shutdown(wait=True))
+    return run_pool, (lambda: pool.shutdown(wait=True))
 
 
 def _refine(
@@ -426,13 +449,18 @@ def design_search(
     run, close = _runner(workers, dask)
     log: list[dict] = []
     try:
-        screened = run(_safe_evaluate, jobs)
+        n_done = [0]
+
+        def screened_one(i, p):
+            n_done[0] += 1
+            say(_line(n_done[0], cs[i // len(ends)].label, p, spec))
+
+        screened = run(_safe_evaluate, jobs, screened_one)
         by_choice: dict[int, list[tuple[list[float], dict]]] = {}
         for idx, p in enumerate(screened):
             ci, ui = divmod(idx, len(ends))
             by_choice.setdefault(ci, []).append((ends[ui], p))
             log.append({"choice": cs[ci].label, "u": ends[ui], **p})
-            say(_line(len(log), cs[ci].label, p, spec))
         if k:
             est = {
                 ci: _interpolated(v[0][1], v[1][1], targets, limits) for ci, v in by_choice.items()
@@ -445,12 +473,17 @@ def design_search(
             rjobs = []
             for ci in order:
                 rjobs.append((cs[ci], vary, list(by_choice[ci]), targets, limits, refine_evals))
-            refined = run(_refine_task, rjobs)
+
+            def refined_one(i, pts):
+                for _u, p in pts:
+                    n_done[0] += 1
+                    say(_line(n_done[0], cs[order[i]].label, p, spec))
+
+            refined = run(_refine_task, rjobs, refined_one)
             for ci, pts in zip(order, refined):
                 for u, p in pts:
                     by_choice[ci].append((u, p))
                     log.append({"choice": cs[ci].label, "u": u, **p})
-                    say(_line(len(log), cs[ci].label, p, spec))
     finally:
         close()
     scored = []

@@ -16,6 +16,7 @@ from rig.errors import BadInput
 BENCHMARKS = {
     "link": ("rig.link.bench", "serial link to the firmware: telemetry rate, loss, round trip"),
     "sim": ("simulator.bench", "simulator: one design's path and the Figure 6 sweep"),
+    "design": ("simulator.design_bench", "inverse design: 3 grades x n 6-12 x b; --layout"),
     "vision": ("vision.bench", "vision: frames per second and accuracy per method"),
     "soak": ("rig.soak", "the demo's ramp run K times beside N CPU-bound processes"),
 }

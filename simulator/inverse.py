@@ -382,8 +382,9 @@ def _refine(
             break
         step = -np.linalg.lstsq(J, r_c, rcond=None)[0]
         u_new = np.clip(u_c + step, 0.0, 1.0)
-        if np.max(np.abs(u_new - u_c)) < 1e-4:
-            break
+        tried = [u for u, _ in pts] + [np.array(u) for u, _ in out]
+        if min(float(np.max(np.abs(u_new - u))) for u in tried) < 1e-3:
+            break  # the model points back to a design already solved: no progress left
         p = _safe_evaluate(choice.at(vary, u_new), targets, limits, choice.rotate_for)
         out.append((u_new.tolist(), p))
         r_new = residuals(p, targets, limits)

@@ -14,7 +14,7 @@ import pytest
 
 from rig import cli
 from simulator import Design, solve_path
-from simulator.inverse import meets_all, rank_key, residuals, trust_excess
+from simulator.inverse import evaluate, meets_all, rank_key, residuals, trust_excess
 from simulator.layouts import layout_family, rotated
 from simulator.targets import (
     TargetError,
@@ -25,6 +25,7 @@ from simulator.targets import (
     trust_report,
 )
 
+DERIVED = ("l_mm", "w_mm", "l_over_w", "E_over_mu")
 ANGLE = {"quantity": "angle_deg", "at_kPa": 10, "value": 10.0, "tolerance": 0.5}
 
 
@@ -206,3 +207,13 @@ def test_meeting_designs_rank_by_trust_the_others_by_miss():
     order = sorted([far, soft, near, stiff], key=lambda p: rank_key(p, t, lim))
     assert order == [stiff, soft, near, far]
     assert trust_excess(stiff) == pytest.approx(0.8)  # 0.04 of the trusted 0.05 strain
+
+
+def test_a_force_target_is_the_fixtures_blocking_force_at_its_pressure():
+    spec = parse_targets(
+        {"target": [{"quantity": "force_N", "at_kPa": 5, "fixture": "pinned", "min": 0.3}]}
+    )
+    fields = {k: v for k, v in Design().to_dict().items() if k not in DERIVED}
+    pred = evaluate(fields, spec.targets, spec.limits)
+    assert pred["values"][0] == pytest.approx(0.44, abs=0.006)  # README table: pinned, 5 kPa
+    assert meets_all(pred, spec.targets, spec.limits)

@@ -537,13 +537,13 @@ def verify(best: dict, spec: TargetSpec) -> dict:
 
 
 def _line(i: int, label: str, p: dict, spec: TargetSpec) -> str:
-    vary = " ".join(f"{k} {p['design'][k]:.4g}" for k in spec.vary)
+    vary = "".join(f" {k} {p['design'][k]:.4g}" for k in spec.vary)
     if "error" in p:
-        return f"[{i}] {label} {vary}: failed: {p['error']}"
+        return f"[{i}] {label}{vary}: failed: {p['error']}"
     vals = ", ".join("-" if v is None else f"{v:.3g}" for v in p["values"])
     ok = "meets" if meets_all(p, spec.targets, spec.limits) else "misses"
     return (
-        f"[{i}] {label} {vary}: {vals} ({ok}; stretch {p['max_stretch']:.2f}, {p['wall_s']:.1f} s)"
+        f"[{i}] {label}{vary}: {vals} ({ok}; stretch {p['max_stretch']:.2f}, {p['wall_s']:.1f} s)"
     )
 
 

@@ -199,19 +199,21 @@ class Choice:
         return f
 
 
+def _aim(t: Target) -> float:
+    """The direction a search layout is turned toward: the value, or the middle of the
+    min/max bounds (or the one bound given)."""
+    if t.value is not None:
+        return t.value
+    bounds = [b for b in (t.min, t.max) if b is not None]
+    return sum(bounds) / len(bounds)
+
+
 def choices(spec: TargetSpec) -> list[Choice]:
     from simulator.layouts import layout_family
     from simulator.materials import shore_to_E_MPa
 
     grades = spec.hardness or [None]
-    direction = next(
-        (
-            t.value if t.value is not None else t.min
-            for t in spec.targets
-            if t.quantity == "direction_deg"
-        ),
-        None,
-    )
+    direction = next((_aim(t) for t in spec.targets if t.quantity == "direction_deg"), None)
     out = []
     for h in grades:
         for n in spec.n_values:
@@ -502,7 +504,10 @@ def design_search(
             break
     best = cands[0]
     say(f"verifying the best ({best['choice']}) from scratch on {VERIFY_STEP_KPA:g} kPa steps")
-    verified = verify(best, spec)
+    try:
+        verified = verify(best, spec)
+    except Exception as exc:  # noqa: BLE001 - reported, and the command exits 1 on it
+        verified = {"meets": False, "error": f"{type(exc).__name__}: {exc}"[:300]}
     return DesignSearch(spec, best, cands, verified, len(log) + 1, time.perf_counter() - t0, log)
 
 

@@ -97,11 +97,14 @@ def print_human(out) -> None:
             ok = "ok" if p["meets"] else "MISS"
             print(f"     {p['target']}: {_fmt(p['value'])} ({ok})")
         for key, t in c["trust"].items():
-            flag = "; ".join(t["flags"]) or "within the trusted range"
+            flags = (["EXCEEDS the hard limit"] if t["exceeds_limit"] else []) + t["flags"]
+            flag = "; ".join(flags) or "within the trusted range"
             limit = f", hard limit {t['hard_limit']:g}" if t["hard_limit"] is not None else ""
             print(f"     largest {key.replace('_', ' ')} {_fmt(t['value'])}{limit}: {flag}")
     v = out.verified
-    if v is not None:
+    if v is not None and "error" in v:
+        print(f"the verifying solve failed: {v['error']}")
+    elif v is not None:
         print(
             f"verified from scratch ({v['load_path_kPa_step']:g} kPa steps): "
             f"{'meets' if v['meets'] else 'MISSES'}; largest difference from the search "

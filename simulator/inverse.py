@@ -282,6 +282,7 @@ def describe(pred: dict, spec: TargetSpec, label: str = "") -> dict:
                 "value": v,
                 "meets": t.meets(v),
                 "miss": float(t.residual(v)) if v is not None else None,
+                "margin": t.margin(v),  # > 0: meets by that much, in the quantity's unit
                 "target": t.describe(),
             }
         )

@@ -105,6 +105,23 @@ class Target:
             return (predicted - self.max) / self.scale
         return 0.0
 
+    def margin(self, predicted: float | None) -> float | None:
+        """By how much it meets (> 0) or misses (< 0), in the quantity's unit: the distance
+        to the nearest edge of what is asked (value +/- tolerance, min, max)."""
+        if predicted is None or not math.isfinite(predicted):
+            return None
+        if self.value is not None:
+            d = predicted - self.value
+            if self.quantity == "direction_deg":
+                d = (d + 180.0) % 360.0 - 180.0
+            return self.tolerance - abs(d)
+        edges = []
+        if self.min is not None:
+            edges.append(predicted - self.min)
+        if self.max is not None:
+            edges.append(self.max - predicted)
+        return min(edges)
+
     def meets(self, predicted: float | None) -> bool:
         r = self.residual(predicted)
         return abs(r) <= 1.0 if self.value is not None else r == 0.0

@@ -87,6 +87,7 @@ def test_targets_miss_in_units_of_their_tolerance_and_limits_are_hard():
     assert t_val.residual(10.4) == pytest.approx(0.8) and t_val.meets(10.4)
     assert t_val.residual(9.0) == pytest.approx(-2.0) and not t_val.meets(9.0)
     assert t_max.residual(1.9) == 0.0 and t_max.residual(3.0) == pytest.approx(1.0)  # 1 deg floor
+    assert t_val.margin(10.4) == pytest.approx(0.1) and t_max.margin(3.0) == pytest.approx(-1.0)
     pred = {"values": [10.1, 1.0], "max_stretch": 2.1, "max_beam_strain": 0.2, "design": {}}
     assert not meets_all(pred, spec.targets, spec.limits)  # stretch 2.1 over the hard 2.0
     assert residuals(pred, spec.targets, spec.limits)[-1] == pytest.approx(1.0)  # 5 % units

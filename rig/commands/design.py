@@ -94,8 +94,9 @@ def print_human(out) -> None:
         head = f"{rank}. {c['choice']}" + (f", {fields}" if fields else "")
         print(f"{head}: {'meets' if c['meets'] else 'misses'}")
         for p in c["predicted"]:
-            ok = "ok" if p["meets"] else "MISS"
-            print(f"     {p['target']}: {_fmt(p['value'])} ({ok})")
+            ok = "meets" if p["meets"] else "MISSES"
+            by = "" if p["margin"] is None else f" by {abs(p['margin']):.3g}"
+            print(f"     {p['target']}: {_fmt(p['value'])} ({ok}{by})")
         for key, t in c["trust"].items():
             flags = (["EXCEEDS the hard limit"] if t["exceeds_limit"] else []) + t["flags"]
             flag = "; ".join(flags) or "within the trusted range"

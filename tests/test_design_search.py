@@ -218,3 +218,15 @@ def test_a_force_target_is_the_fixtures_blocking_force_at_its_pressure():
     pred = evaluate(fields, spec.targets, spec.limits)
     assert pred["values"][0] == pytest.approx(0.44, abs=0.006)  # README table: pinned, 5 kPa
     assert meets_all(pred, spec.targets, spec.limits)
+
+
+def test_the_base_and_a_layout_file_are_read_relative_to_the_target_file(tmp_path):
+    write(tmp_path / "fitted.toml", "[design]\nb_mm = 1.45\nn = 6\n")
+    write(tmp_path / "map.txt", "# top row first\n" + ("N" * 8 + "P" * 8 + "\n") * 6)
+    spec = parse_targets({"base": "fitted.toml", "layout": "map.txt", "target": [ANGLE]}, tmp_path)
+    assert spec.base["b_mm"] == 1.45 and spec.n_values == [6]
+    assert spec.layout == ("N" * 8 + "P" * 8,) * 6
+    with pytest.raises(TargetError, match="n must be fixed at that"):
+        parse_targets({"n": [6, 8], "layout": "map.txt", "target": [ANGLE]}, tmp_path)
+    with pytest.raises(TargetError, match="base: cannot read design file"):
+        parse_targets({"base": "none.toml", "target": [ANGLE]}, tmp_path)

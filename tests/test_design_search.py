@@ -166,8 +166,8 @@ def test_a_target_made_from_a_known_design_is_found_again(tmp_path, capsys):
     truth = solve_path(Design(n=8, b_mm=truth_b), [0, 5]).points[1].angle_deg
     f = write(
         tmp_path / "t.toml",
-        f'hardness = "70A"\nn = 8\n[vary]\nb_mm = [1.3, 1.8]\n[[target]]\nquantity = "angle_deg"\n'
-        f"at_kPa = 5\nvalue = {truth:.6f}\ntolerance = 0.05\n",
+        'hardness = "70A"\nn = 8\n[vary]\nb_mm = [1.35, 1.65]\n'
+        f'[[target]]\nquantity = "angle_deg"\nat_kPa = 5\nvalue = {truth:.6f}\ntolerance = 0.05\n',
     )
     out = tmp_path / "d.toml"
     assert cli.main(["design", str(f), "--json", "--workers", "1", "--out", str(out)]) == 0
@@ -176,7 +176,7 @@ def test_a_target_made_from_a_known_design_is_found_again(tmp_path, capsys):
     assert doc["verified"]["max_abs_difference"] < 0.02  # another load path, same equilibrium
     # the angle's slope is about -6 deg/mm here: 0.05 deg of tolerance is 0.01 mm of b
     assert doc["best"]["design"]["b_mm"] == pytest.approx(truth_b, abs=0.015)
-    assert doc["evaluations"] <= 6
+    assert doc["evaluations"] <= 5  # 2 screening, at most 2 refining, 1 verifying
     again = Design.from_toml(out)  # what simulate --design reads
     assert again.b_mm == doc["best"]["design"]["b_mm"] and again.n == 8
     assert "meets every target" in out.read_text()

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 
-from simulator.materials import SHORE_A_TO_E_MPA, shore_to_E_MPa
-
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -20,7 +18,10 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    # here, not at the top: `import simulator.materials` loads the simulator package (scipy),
+    # which every softbend command's start-up would pay for
     from rig.errors import BadInput
+    from simulator.materials import SHORE_A_TO_E_MPA, shore_to_E_MPa
 
     if args.hardness is not None:
         try:

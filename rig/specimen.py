@@ -10,8 +10,8 @@ solution sits a phenomenological rubber layer the simulator does not have (Rubbe
 Mullins softening after the first loading, creep during a dwell, and rate-independent
 hysteresis between the up and down branches.
 
-Tolerances (TOLERANCES), each a +/- band taken as +/-3 sigma of a normal distribution,
-truncated at the band:
+Tolerances (TOLERANCES, owned by simulator/tolerances.py and re-exported here), each a
++/- band taken as +/-3 sigma of a normal distribution, truncated at the band:
 - T_mm, the cast Ecoflex tube wall: +/-0.15 mm, ISO 3302-1 class M2 for a closure
   dimension (C) of 0-4 mm: the wall lies between the mould's core and its shell, two mould
   parts, so it is a closure dimension.
@@ -41,14 +41,15 @@ from dataclasses import dataclass, field
 
 from rig.errors import BadInput
 
-# field: (band, unit, where the band comes from)
-TOLERANCES: dict[str, tuple[float, str, str]] = {
-    "T_mm": (0.15, "mm", "ISO 3302-1 class M2, closure dimension 0-4 mm (cast tube wall)"),
-    "b_mm": (0.10, "mm", "ISO 3302-1 class M2, fixed dimension 0-4 mm (cast or printed beam)"),
-    "t_mm": (0.10, "mm", "ISO 3302-1 class M2, fixed dimension 0-4 mm (cast or printed beam)"),
-    "E_MPa": (5.0, "Shore A", "commercial hardness tolerance +/-5 Shore A, Table 1 to E"),
-}
-SIGMAS_IN_BAND = 3.0  # the band is +/-3 sigma; draws beyond it are clipped to it
+# The tolerances belong to the design: the simulator owns them (simulator/tolerances.py,
+# also the prediction band's); re-exported here so the virtual rig draws from that table.
+from simulator.tolerances import (  # noqa: F401  (TOLERANCES, SIGMAS_IN_BAND re-exported)
+    SIGMAS_IN_BAND,
+    TOLERANCES,
+    deviation_changes,
+    tolerance_table,
+)
+
 DEFAULT_SEED = 0
 
 
@@ -227,30 +228,6 @@ def design_fields() -> list[str]:
     return [f.name for f in dataclasses.fields(_design_cls())]
 
 
-def _shore_of(E_MPa: float) -> float | None:
-    """The Shore A of a modulus by Table 1 (log-linear), or None outside it."""
-    from simulator.materials import SHORE_A_TO_E_MPA
-
-    keys = sorted(SHORE_A_TO_E_MPA)
-    for a, b in zip(keys, keys[1:]):
-        ea, eb = SHORE_A_TO_E_MPA[a], SHORE_A_TO_E_MPA[b]
-        if ea <= E_MPa <= eb:
-            return a + (b - a) * math.log(E_MPa / ea) / math.log(eb / ea)
-    return None
-
-
-def _E_with_shore_offset(E_MPa: float, d_shore: float) -> float:
-    """E shifted by d_shore Shore A along Table 1 (its local log slope off the table)."""
-    from simulator.materials import shore_to_E_MPa
-
-    shore = _shore_of(E_MPa)
-    if shore is not None:
-        target = min(90.0, max(30.0, shore + d_shore))
-        if 30.0 < shore + d_shore < 90.0:
-            return shore_to_E_MPa(target)
-    return E_MPa * math.exp(0.0516 * d_shore)  # ln(11.76 / 7.02) / 10, Table 1 at 70-80A
-
-
 @dataclass
 class Specimen:
     """The actuator the virtual rig tests: its design and how it came about."""
@@ -291,10 +268,7 @@ class Specimen:
                 k: {"nominal": getattr(self.nominal, k), "specimen": v}
                 for k, v in self.changes.items()
             },
-            "tolerances": {
-                k: {"band": band, "unit": unit, "source": src, "sigmas_in_band": SIGMAS_IN_BAND}
-                for k, (band, unit, src) in TOLERANCES.items()
-            },
+            "tolerances": tolerance_table(),
             "rubber": {
                 "model": "Mullins (Ogden-Roxburgh-like on pressure) with cyclic softening, "
                 "one creep term, play hysteresis, memory between runs recovering at rest; a "
@@ -314,15 +288,8 @@ class Specimen:
 def draw_specimen(nominal, seed: int = DEFAULT_SEED, rubber: RubberParams | None = None):
     """The nominal design with T, b, t and E drawn within TOLERANCES (deterministic)."""
     rng = random.Random(f"softbend-specimen-{seed}")
-    changes = {}
-    for name, (band, _unit, _src) in TOLERANCES.items():
-        z = max(-SIGMAS_IN_BAND, min(SIGMAS_IN_BAND, rng.gauss(0.0, 1.0)))
-        delta = band * z / SIGMAS_IN_BAND
-        nom = getattr(nominal, name)
-        if name == "E_MPa":
-            changes[name] = round(_E_with_shore_offset(nom, delta), 4)
-        else:
-            changes[name] = round(nom + delta, 4)
+    z = {name: rng.gauss(0.0, 1.0) for name in TOLERANCES}  # in the table's order, as ever
+    changes = deviation_changes(nominal, z)
     try:
         design = nominal.replace(**changes)
     except ValueError:  # a draw that breaks a design rule (b near g): keep the rule

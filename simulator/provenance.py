@@ -11,12 +11,14 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SCRIPTS = ("bench.py", "fit.py", "provenance.py")  # run the model, are not the model
-SCRIPT_PREFIXES = ("reproduce", "identify", "sweep")
+# band (the prediction band) runs the model; tolerances is the table it and the virtual rig
+# draw from, which no nominal solve reads
+SCRIPT_PREFIXES = ("reproduce", "identify", "sweep", "band", "tolerances")
 
 
 def is_core_file(name: str) -> bool:
     """The model's own source: simulator/*.py without the scripts that run it (sweep*, bench,
-    fit, reproduce*, identify*) and without this module."""
+    fit, reproduce*, identify*, band*), the tolerance table and this module."""
     return name not in SCRIPTS and not name.startswith(SCRIPT_PREFIXES)
 
 

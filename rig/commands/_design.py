@@ -177,9 +177,15 @@ def resolve_run_setup(
 
 def add_specimen(setup: RunSetup, args) -> RunSetup:
     """The virtual rig's specimen for the run's design (parsed before anything runs)."""
-    from rig.specimen import parse_specimen
+    from rig.specimen import lab_specimen_draw, parse_specimen
 
-    setup.specimen = parse_specimen(getattr(args, "specimen", None), setup.design, args.seed)
+    text, seed = getattr(args, "specimen", None), getattr(args, "seed", None)
+    if setup.lab_specimen and text is None and seed is None:
+        # a registered specimen is drawn from its id's seed (rig.specimen.seed_of_id): before,
+        # every registered specimen got the default seed 0, one and the same draw
+        setup.specimen = lab_specimen_draw(str(setup.lab_specimen["id"]), setup.design)
+        return setup
+    setup.specimen = parse_specimen(text, setup.design, seed)
     return setup
 
 

@@ -2,6 +2,8 @@
 
 With `--blocking [FIXTURE]` the tip is held by the fixture (pinned, clamped, contact; see
 simulator/blocking.py) and the blocking force is printed instead of the angle.
+With `--band` the prediction band from the manufacturing tolerances (rig/commands/_band.py,
+simulator/band.py).
 Exit 0 when every requested pressure converged; 1 when the path stopped early (limit
 point or failed solve; the points up to the last converged pressure are still printed,
 with the reason); 2 on bad input.
@@ -70,6 +72,9 @@ def register(subparsers) -> None:
         "pressure and the branch past it under volume control",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    from rig.commands._band import add_band_arguments
+
+    add_band_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -107,6 +112,10 @@ def run(args) -> int:
     if not 1 <= nsub <= 8:
         raise BadInput(f"--nsub must be between 1 and 8, got {nsub}")
     pressures = sorted(set([0.0] + list(args.pressures)))
+    if getattr(args, "band", False):  # the prediction band (rig/commands/_band.py)
+        from rig.commands._band import run_band
+
+        return run_band(args, design, pressures, nsub)
     if args.blocking is not None:
         if args.vtu or args.png:
             raise BadInput("--vtu and --png draw the free path; they do not go with --blocking")

@@ -1,4 +1,5 @@
-"""The sim-versus-experiment report: `write_report(run_dirs, out=None, sim="auto")`."""
+"""The sim-versus-experiment report: `write_report(run_dirs, out=None, sim="auto")`, and the
+study's numbers for a notebook: `study(...)` (the same `groups` as the report's JSON)."""
 
 from __future__ import annotations
 
@@ -10,4 +11,16 @@ def write_report(run_dirs, out=None, sim="auto", **kwargs):
     return _write(run_dirs, out=out, sim=sim, **kwargs)
 
 
-__all__ = ["write_report"]
+def study(run_dirs=(), *, campaign=None, specimen=None, data=None, band="auto", log=None):
+    """The study of run folders, a campaign (`campaign=NAME` in the data folder) or a
+    specimen's runs: {"groups": [...], "comparisons": {...}, "rows": [...]}, the numbers the
+    study report shows (rig/report/study.py defines them), without drawing anything."""
+    from rig.report.load import load_run
+    from rig.report.study_page import build_study, study_run_dirs
+
+    dirs = study_run_dirs(run_dirs, campaign=campaign, specimen=specimen, data=data)
+    st = build_study([load_run(d) for d in dirs], band=band, log=log, draw=False)
+    return {"groups": st.groups, "comparisons": st.comparisons, "rows": st.rows}
+
+
+__all__ = ["study", "write_report"]

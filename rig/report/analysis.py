@@ -12,9 +12,12 @@ Definitions (also printed in the report):
 - deg/mm: max angle / the design's tube length L_mm;
 - slope and R^2: least-squares line angle = a + b p over all valid steps (both branches,
   every cycle); R^2 = 1 - SS_res / SS_tot;
+- spread over cycles: the sample standard deviation (n - 1) of the angle at a setpoint and
+  branch over the cycles; none for a setpoint reached in one cycle only;
 - hysteresis: for every setpoint reached on both branches, the mean angle on the way down
   minus the mean angle on the way up (means over cycles); the largest absolute difference,
-  in deg and in % of the max angle;
+  in deg and in % of the max angle (the study report, rig/report/study.py, gives it per
+  cycle as the loop's area and mean gap, with its spread);
 - max blocking force: the largest force_N of the steps (of the samples if no step has one);
 - deviation from the simulator: the prediction interpolated linearly at each step's measured
   pressure (steps outside the predicted pressure range are not compared); relative
@@ -267,7 +270,8 @@ def cycle_stats(valid: pd.DataFrame) -> pd.DataFrame:
         {
             "pressure_kPa": g["pressure_kPa"].mean(),
             "angle_mean": g["angle_deg"].mean(),
-            "angle_std": g["angle_deg"].std(ddof=0),
+            # the sample s.d. (n - 1): NaN for a single cycle, which the figure leaves out
+            "angle_std": g["angle_deg"].std(ddof=1),
             "angle_min": g["angle_deg"].min(),
             "angle_max": g["angle_deg"].max(),
             "count": g["angle_deg"].size(),

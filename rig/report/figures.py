@@ -175,7 +175,7 @@ def angle_vs_pressure(
                     color=color,
                     alpha=0.2,
                     lw=0,
-                    label=f"{label}: +/-1 s.d. over cycles",
+                    label=f"{label}: +/-1 sample s.d. over cycles",
                 )
     other = valid[~valid["direction"].isin(list(BRANCH_STYLE))]
     if len(other):

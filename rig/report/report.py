@@ -343,12 +343,18 @@ DEFINITIONS = [
 ]  # fmt: skip
 
 
-def write_report(run_dirs, out=None, sim="auto", *, cache_dir=None, log=None) -> Path:
+def write_report(
+    run_dirs, out=None, sim="auto", *, cache_dir=None, log=None, study=None, band="auto"
+) -> Path:
     """Write the sim-versus-experiment report of one or more run folders.
 
     sim: "auto" (run the simulator for each run's design, cached on disk), "none", or the
     path of a `softbend simulate --json` document. Returns the HTML path; beside it
     `<stem>_figures/` (PNG + SVG of every figure), `<stem>_summary.csv` and `.json`.
+    study: the study section (rig/report/study_page.py: runs grouped by design and
+    specimen, `groups` in the JSON, `<stem>_study.csv`); None = when there is more than one
+    run. band: its prediction band, "auto" (simulator.band, cached), "none" or a `softbend
+    simulate --band --json` file.
     """
     log = log or (lambda msg: None)
     if isinstance(run_dirs, str | os.PathLike):
@@ -374,7 +380,13 @@ def write_report(run_dirs, out=None, sim="auto", *, cache_dir=None, log=None) ->
 
     with matplotlib.rc_context(F.RC):
         rows, sections, all_figs, overlay_fig = _draw_runs(runs, preds, sim_notes, log)
-    _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, sim, runner)
+        st = None
+        if study or (study is None and len(runs) > 1):
+            from rig.report.study_page import build_study
+
+            st = build_study(runs, band=band, cache_dir=cache_dir, log=log)
+            all_figs.extend(st.figures)
+    _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, sim, runner, st)
     return out
 
 
@@ -427,7 +439,7 @@ def _draw_runs(runs, preds, sim_notes, log):
     return rows, sections, all_figs, overlay_fig
 
 
-def _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, sim, runner):
+def _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, sim, runner, st=None):
     figure_files = []
     for fig in all_figs:
         (fig_dir / f"{fig.name}.png").write_bytes(fig.png)
@@ -464,7 +476,9 @@ def _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, si
             else ""
         )
         + f"; figures as PNG/SVG in {E(fig_dir.name)}/</p>"
-        + f"<nav><b>Contents</b><ol><li><a href='#summary'>Summary</a></li>{nav}"
+        + "<nav><b>Contents</b><ol><li><a href='#summary'>Summary</a></li>"
+        + ("<li><a href='#study'>Study</a></li>" if st is not None else "")
+        + nav
         + "<li><a href='#definitions'>Definitions</a></li></ol></nav></header>"
     )
     body = [paper_line_banner(runs) + "".join(_banner(r) for r in runs if r.aborted)]
@@ -477,6 +491,8 @@ def _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, si
     )
     if overlay_fig is not None:
         body.append(H.figure_html(overlay_fig, "overlay"))
+    if st is not None:  # the study (rig/report/study_page.py), before the runs' sections
+        body.extend(st.sections)
     body.extend(sections)
     body.append(
         '<section id="definitions"><h2>Definitions</h2><table class="kv">'
@@ -507,6 +523,12 @@ def _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, si
         "figures": figure_files,
         "summary_csv": str(csv_path),
     }
+    if st is not None:
+        from rig.report.study_page import write_study_csv
+
+        study_csv = out.parent / f"{out.stem}_study.csv"
+        write_study_csv(study_csv, st.rows)
+        doc.update(groups=st.groups, comparisons=st.comparisons, study_csv=str(study_csv))
     json_path = out.parent / f"{out.stem}_summary.json"
     json_path.write_text(json.dumps(_clean(doc), indent=2), encoding="utf-8")
 

@@ -239,9 +239,11 @@ def solve_designs(
     use_cache: bool = True,
     response: ResponseFn | None = None,
     progress: Callable[[str], None] | None = None,
+    cached_only: bool = False,
 ) -> tuple[list[dict], int]:
     """model_response for each design dict, from the cache or solved (worker pool), in
-    order; returns (responses, how many were solved now). One progress line per design."""
+    order; returns (responses, how many were solved now). One progress line per design.
+    cached_only: solve nothing (a design not in the cache is None)."""
     response = response or model_response
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     core = core_fingerprint() if response is model_response else "stand-in"
@@ -256,6 +258,8 @@ def solve_designs(
                 except (OSError, ValueError):
                     out[i] = None
     todo = [i for i, r in enumerate(out) if r is None]
+    if cached_only:
+        return out, 0  # type: ignore[return-value]
     done = [0]
     total = len(designs)
 
@@ -286,6 +290,11 @@ def solve_designs(
             }
             for fut in cf.as_completed(futs):
                 record(futs[fut], fut.result())
+        except BaseException:  # Ctrl-C: end the workers now, as the sweep does
+            from simulator.sweep import _stop_pool
+
+            _stop_pool(pool, futs)
+            raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
             for k, v in saved.items():

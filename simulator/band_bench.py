@@ -11,6 +11,7 @@ time the solves would take on that many idle cores.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import sys
@@ -76,3 +77,87 @@ def run(args) -> dict:
         "load_average_start": [round(v, 2) for v in load0],
         "load_average_end": [round(v, 2) for v in os.getloadavg()],
     }
+
+
+# --------------------------------------------------------------------------- the reference
+
+REFERENCE_PATH = "simulator/band_reference.json"
+
+
+def build_reference(samples: int = 256, seed: int = 0, pressures=PRESSURES_KPA, cache_dir=None):
+    """The recorded comparison: the surrogate's 9 FE responses and a `samples`-sample Monte
+    Carlo's, both from the band cache (only what is cached: solve them first with
+    `softbend simulate --band --samples 256 --pressures 5,10,15,20,25,30`). Returns the
+    document of simulator/band_reference.json (tests/test_band.py reads it)."""
+    import numpy as np
+
+    from simulator import Design
+    from simulator.band import (
+        DIGITS,
+        _design_dict,
+        _values,
+        band_rows,
+        compare_bands,
+        draw_deviations,
+        eval_quadratic,
+        quadratic_from_points,
+        solve_designs,
+        surrogate_points,
+    )
+    from simulator.provenance import core_fingerprint
+    from simulator.tolerances import TOLERANCES, apply_deviations
+
+    names = list(TOLERANCES)
+    ps = [float(p) for p in pressures]
+
+    def responses(z):
+        ds = [_design_dict(apply_deviations(Design(), dict(zip(names, r)), DIGITS)) for r in z]
+        got, _ = solve_designs(ds, ps, [], "pinned", cache_dir=cache_dir, cached_only=True)
+        return [None if r is None else _values(r, "angle_deg", ps).tolist() for r in got]
+
+    zs = surrogate_points()
+    sur = responses(zs)
+    if any(r is None for r in sur):
+        raise RuntimeError("the surrogate's points are not all in the band cache")
+    zm = draw_deviations(samples, seed)
+    mc = responses(zm)
+    keep = [i for i, r in enumerate(mc) if r is not None and all(map(math.isfinite, r))]
+    mc_vals = np.array([mc[i] for i in keep])
+    f0, g, h = quadratic_from_points(np.array(sur))
+    nominal = np.array(sur[0])
+    mc_rows = band_rows(ps, nominal, mc_vals)
+    sur_rows = band_rows(ps, nominal, eval_quadratic(f0, g, h, draw_deviations(20000, seed)))
+    at_mc = eval_quadratic(f0, g, h, zm[keep])  # the surrogate at the Monte Carlo's draws
+    lo = np.array([r["p05"] for r in sur_rows])
+    hi = np.array([r["p95"] for r in sur_rows])
+    inside = ((mc_vals >= lo) & (mc_vals <= hi)).mean(axis=0)
+    return {
+        "what": "angle band of the paper's prototype: surrogate (9 FE solves) vs Monte Carlo",
+        "core_fingerprint": core_fingerprint(),
+        "pressures_kPa": ps,
+        "seed": seed,
+        "samples_planned": samples,
+        "samples": len(keep),
+        "surrogate_z": zs.tolist(),
+        "surrogate_angle_deg": sur,
+        "mc_z": zm[keep].round(6).tolist(),
+        "mc_angle_deg": mc_vals.round(5).tolist(),
+        "mc_band": mc_rows,
+        "surrogate_band": sur_rows,
+        "difference": compare_bands(mc_rows, sur_rows),
+        "coverage_of_mc_by_surrogate_band": [round(float(x), 4) for x in inside],
+        "surrogate_rms_error_at_mc_draws_deg": [
+            round(float(x), 5) for x in np.sqrt(np.mean((at_mc - mc_vals) ** 2, axis=0))
+        ],
+    }
+
+
+if __name__ == "__main__":  # python -m simulator.band_bench: (re)write the reference file
+    import json
+    import math  # noqa: F401  (build_reference's)
+
+    doc = build_reference()
+    with open(REFERENCE_PATH, "w", encoding="utf-8") as f:
+        json.dump(doc, f, indent=1)
+        f.write("\n")
+    print(json.dumps({k: doc[k] for k in ("samples", "difference")}, indent=1))

@@ -91,3 +91,36 @@ def test_it_prints(three, tmp_path):
     assert res.returncode == 0 and pdf.is_file(), res.stderr[-2000:]
     pages = len(re.findall(rb"/Type\s*/Page[^s]", pdf.read_bytes()))
     assert pages >= 4  # the summary, then each run starting on a new page
+
+
+def test_the_study_page_loads_in_chromium_with_its_figures_and_verdicts(tmp_path):
+    """The study section (hand-made runs of two specimens, a band file): every image
+    decodes, nothing is requested from outside, the verdict is on the page."""
+    import json
+
+    import cv2
+    from _study_helpers import BAND, make_study
+
+    from rig.report import write_report
+
+    dirs = make_study(tmp_path / "runs")
+    band = tmp_path / "band.json"
+    band.write_text(json.dumps(BAND))
+    html = write_report(dirs, out=tmp_path / "study.html", sim="none", band=str(band))
+    shot = tmp_path / "study.png"
+    res = chromium(
+        html.as_uri(), tmp_path / "profile", "--dump-dom", f"--screenshot={shot}",
+        "--window-size=1100,1800", "--hide-scrollbars",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    check = load_check(res.stdout)
+    assert check["state"] == "ok", check
+    assert (
+        int(check["images-loaded"]) == int(check["images-total"]) == html.read_text().count("<img ")
+    )
+    assert check["outside-requests"] == "0"
+    dom = res.stdout
+    assert dom.count('class="study-group"') == 1 and 'data-inside-band="false"' in dom
+    assert "Angle against pressure" in dom and "Blocking force against pressure" in dom
+    img = cv2.imread(str(shot))
+    assert img is not None and img.std() > 20  # not a blank page

@@ -1,5 +1,5 @@
 """The sim-versus-experiment report: `write_report(run_dirs, out=None, sim="auto")`, and the
-study's numbers for a notebook: `study(...)` (the same `groups` as the report's JSON)."""
+study's numbers for a notebook: `study_summary(...)` (the same `groups` as the report's JSON)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ def write_report(run_dirs, out=None, sim="auto", **kwargs):
     return _write(run_dirs, out=out, sim=sim, **kwargs)
 
 
-def study(run_dirs=(), *, campaign=None, specimen=None, data=None, band="auto", log=None):
+def study_summary(run_dirs=(), *, campaign=None, specimen=None, data=None, band="auto", log=None):
     """The study of run folders, a campaign (`campaign=NAME` in the data folder) or a
     specimen's runs: {"groups": [...], "comparisons": {...}, "rows": [...]}, the numbers the
     study report shows (rig/report/study.py defines them), without drawing anything."""
@@ -23,4 +23,4 @@ def study(run_dirs=(), *, campaign=None, specimen=None, data=None, band="auto", 
     return {"groups": st.groups, "comparisons": st.comparisons, "rows": st.rows}
 
 
-__all__ = ["study", "write_report"]
+__all__ = ["study_summary", "write_report"]

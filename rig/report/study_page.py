@@ -124,6 +124,8 @@ def compute_bands(groups: list[Group], band, cache_dir=None, log=None) -> dict:
 def _band_fill(ax, rows, label, color=SIM):
     if not rows:
         return
+    if rows[0]["pressure_kPa"] > 0:  # the model is exactly 0 at 0 kPa: the band starts there
+        rows = [{"pressure_kPa": 0.0, "nominal": 0.0, "p05": 0.0, "p95": 0.0}, *rows]
     p = [r["pressure_kPa"] for r in rows]
     ax.fill_between(
         p, [r["p05"] for r in rows], [r["p95"] for r in rows], color=color, alpha=0.14,
@@ -136,6 +138,8 @@ def _errorbars(ax, rows, color, marker, label):
     rows = [r for r in rows if r["mean"] is not None]
     if not rows:
         return
+    if rows[0]["pressure_kPa"] > 0:  # the model is exactly 0 at 0 kPa: the band starts there
+        rows = [{"pressure_kPa": 0.0, "nominal": 0.0, "p05": 0.0, "p95": 0.0}, *rows]
     p = [r["pressure_kPa"] for r in rows]
     m = [r["mean"] for r in rows]
     sd = [r["sd"] if r["sd"] is not None else 0.0 for r in rows]

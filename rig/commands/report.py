@@ -30,11 +30,11 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--band",
-        default="auto",
+        default=None,
         metavar="auto|none|FILE",
         help="the study's prediction band: auto (simulator.band over the manufacturing "
         "tolerances, cached), none, or a `softbend simulate --band --json` file (or a list "
-        "of them, one per design) (default: auto)",
+        "of them, one per design) (default: auto with --sim auto, else none)",
     )
     p.add_argument(
         "--out",
@@ -61,7 +61,7 @@ def run(args) -> int:
 
     if not args.run_dirs and args.campaign is None and args.specimen is None:
         raise BadInput("give run folders, --campaign NAME or --specimen ID")
-    if args.band not in ("auto", "none") and not Path(args.band).is_file():
+    if args.band not in (None, "auto", "none") and not Path(args.band).is_file():
         raise BadInput(f"--band {args.band}: give auto, none, or an existing JSON file")
     args.run_dirs = [
         str(d) for d in study_run_dirs(args.run_dirs, args.campaign, args.specimen, args.data)

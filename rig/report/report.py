@@ -344,7 +344,7 @@ DEFINITIONS = [
 
 
 def write_report(
-    run_dirs, out=None, sim="auto", *, cache_dir=None, log=None, study=None, band="auto"
+    run_dirs, out=None, sim="auto", *, cache_dir=None, log=None, study=None, band=None
 ) -> Path:
     """Write the sim-versus-experiment report of one or more run folders.
 
@@ -352,9 +352,10 @@ def write_report(
     path of a `softbend simulate --json` document. Returns the HTML path; beside it
     `<stem>_figures/` (PNG + SVG of every figure), `<stem>_summary.csv` and `.json`.
     study: the study section (rig/report/study_page.py: runs grouped by design and
-    specimen, `groups` in the JSON, `<stem>_study.csv`); None = when there is more than one
-    run. band: its prediction band, "auto" (simulator.band, cached), "none" or a `softbend
-    simulate --band --json` file.
+    specimen, `groups` in the JSON, `<stem>_study.csv`); None = when the runs name their
+    specimens and repeat something (rig.report.study.wants_study). band: its prediction
+    band, "auto" (simulator.band, cached), "none" or a `softbend simulate --band --json`
+    file; None follows sim (auto with sim="auto", else none).
     """
     log = log or (lambda msg: None)
     if isinstance(run_dirs, str | os.PathLike):
@@ -381,9 +382,13 @@ def write_report(
     with matplotlib.rc_context(F.RC):
         rows, sections, all_figs, overlay_fig = _draw_runs(runs, preds, sim_notes, log)
         st = None
-        if study or (study is None and len(runs) > 1):
+        from rig.report.study import wants_study
+
+        if study or (study is None and wants_study(runs)):
             from rig.report.study_page import build_study
 
+            if band is None:
+                band = "auto" if str(sim) == "auto" else "none"
             st = build_study(runs, band=band, cache_dir=cache_dir, log=log)
             all_figs.extend(st.figures)
     _write_outputs(out, fig_dir, runs, rows, sections, all_figs, overlay_fig, sim, runner, st)

@@ -409,6 +409,25 @@ def likely_reason(worst: dict, quantity: str) -> str:
     )
 
 
+def has_specimen(run: Run) -> bool:
+    return not specimen_of(run).startswith("run ")
+
+
+def wants_study(runs: list[Run]) -> bool:
+    """The study section without being asked: runs that name their specimens, and a design
+    with two specimens or a specimen with two ramp runs (a repeat to compare)."""
+    specimens: dict[str, set] = {}
+    ramps: dict[str, int] = {}
+    for run in runs:
+        if not has_specimen(run) or A.is_precondition_run(run):
+            continue
+        key = design_key({k: v for k, v in run.design.items() if k in DESIGN_KEYS})
+        specimens.setdefault(key, set()).add(specimen_of(run))
+        if run.manifest.get("kind") != "block":
+            ramps[specimen_of(run)] = ramps.get(specimen_of(run), 0) + 1
+    return any(len(v) > 1 for v in specimens.values()) or any(n > 1 for n in ramps.values())
+
+
 def block_forces(run: Run) -> dict[float, float]:
     """setpoint -> mean force_N of a block run's loading (up) test steps."""
     s = A.statistics_steps(run)

@@ -19,6 +19,7 @@ BENCHMARKS = {
     "design": ("simulator.design_bench", "inverse design: 3 grades x n 6-12 x b; --layout"),
     "vision": ("vision.bench", "vision: frames per second and accuracy per method"),
     "soak": ("rig.soak", "the demo's ramp run K times beside N CPU-bound processes"),
+    "band": ("simulator.band_bench", "the prediction band of one design at six pressures"),
 }
 
 

@@ -37,11 +37,12 @@ lint: setup-python
 	$(VENV)/bin/ruff format --check .
 
 # HYPOTHESIS_PROFILE=ci: derandomized examples (tests/conftest.py); plain pytest explores.
-# Four pytest-xdist workers, one test file each at a time (module fixtures stay whole): most
-# of the suite waits on real time (firmware paced to the wall clock, a browser), so four
-# share two cores; the long soak files in tests/soak/ are collected first and, with
+# Six pytest-xdist workers, one test file each at a time (module fixtures stay whole): most
+# of the suite waits on real time (firmware paced to the wall clock, a browser; the whole
+# suite's processes used 1,000 CPU-s in a 1,190 s run with four), so six share two cores; the longest
+# files are collected first (tests/conftest.py, LONG_FILES_FIRST) and, with
 # --no-loadscope-reorder, handed out first (xdist would otherwise order files by test count).
-PYTEST_WORKERS ?= 4
+PYTEST_WORKERS ?= 6
 test: setup lint
 	HYPOTHESIS_PROFILE=ci $(VENV)/bin/pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 

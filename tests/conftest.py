@@ -47,3 +47,34 @@ signal.signal(signal.SIGINT, signal.default_int_handler)
 _TEST_DATA = tempfile.mkdtemp(prefix="softbend-test-data-")
 os.environ["SOFTBEND_DATA"] = _TEST_DATA
 atexit.register(shutil.rmtree, _TEST_DATA, True)
+
+# The longest files first (measured with --durations=0, 2026-12-18): `make test` hands whole
+# files to 4 workers in collection order (--dist loadfile --no-loadscope-reorder), so a long
+# file handed out last would run alone at the end. Longest first keeps the workers even.
+LONG_FILES_FIRST = (
+    "tests/test_commissioning.py",
+    "tests/soak/test_host_stops.py",
+    "tests/test_sim_actuator.py",
+    "tests/test_campaign.py",
+    "tests/test_host_robustness.py",
+    "tests/test_campaign_resume.py",
+    "tests/soak/test_block_runs_a.py",
+    "tests/soak/test_block_runs_b.py",
+    "tests/test_sweep_reproduce.py",
+    "tests/test_sim_mechanics.py",
+    "tests/soak/test_stuck_valves.py",
+    "tests/test_doctor.py",
+    "tests/test_examples.py",
+    "tests/test_live_browser.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONG_FILES_FIRST)}
+
+    def key(pair):
+        index, item = pair
+        path = item.nodeid.split("::", 1)[0]
+        return (rank.get(path, len(rank)), index)
+
+    items[:] = [item for _, item in sorted(enumerate(items), key=key)]

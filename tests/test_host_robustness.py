@@ -309,7 +309,15 @@ def check_block_runs_complete(seeds, tmp_path):
     assert results == [("complete", None)] * n, [r for r in results if r[0] != "complete"]
 
 
-def test_repeated_two_cycle_block_runs_do_not_abort(tmp_path):
+def _soak_runs_too(request, soak_file: str) -> None:
+    """Skip where `soak_file` of tests/soak/ runs in the same session (make test): it repeats
+    this case with the same seeds and more; `make test-fast` (-m "not slow") runs this one."""
+    if any(item.nodeid.startswith(f"tests/soak/{soak_file}") for item in request.session.items):
+        pytest.skip(f"tests/soak/{soak_file} runs this case with the same seeds and more")
+
+
+def test_repeated_two_cycle_block_runs_do_not_abort(tmp_path, request):
+    _soak_runs_too(request, "test_block_runs_a.py")
     check_block_runs_complete(range(2), tmp_path)
 
 
@@ -352,7 +360,8 @@ def check_stuck_valves_caught(n: int, tmp_path):
             assert any("vent requested, not confirmed" in e for e in run.events), run.events
 
 
-def test_every_injected_stuck_valve_is_caught_within_the_wait(tmp_path):
+def test_every_injected_stuck_valve_is_caught_within_the_wait(tmp_path, request):
+    _soak_runs_too(request, "test_stuck_valves.py")
     check_stuck_valves_caught(3, tmp_path)
 
 

@@ -1,0 +1,54 @@
+"""python -m simulator.continuum [--quick] [--json] [--out FILE]: rerun the model-form study.
+
+Without --quick the results go to simulator/reproduction/continuum.json (read by
+simulator/reproduce_doc.py for REPRODUCTION.md), unless --out names another file.
+Progress (one line per mesh) on stderr; --json prints the one JSON document on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+from simulator.continuum.study import run_study, stderr_progress
+
+RESULTS = pathlib.Path(__file__).resolve().parent.parent / "reproduction" / "continuum.json"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m simulator.continuum", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="the coarsest two cell meshes only")
+    ap.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    ap.add_argument(
+        "--out",
+        type=pathlib.Path,
+        help="write the JSON here (default: full run "
+        "to simulator/reproduction/continuum.json, quick run nowhere)",
+    )
+    args = ap.parse_args(argv)
+    if args.out is not None and not args.out.parent.is_dir():
+        print(f"error: no folder {args.out.parent} for --out", file=sys.stderr)
+        return 2
+    doc = run_study(quick=args.quick, progress=stderr_progress)
+    out = args.out if args.out is not None else (None if args.quick else RESULTS)
+    text = json.dumps(doc, indent=1, sort_keys=True)
+    if out is not None:
+        out.write_text(text + "\n")
+        print(f"wrote {out}", file=sys.stderr)
+    if args.json:
+        print(text)
+    else:
+        for c in doc["cases"]:
+            print(
+                f"{c['name']:9s} {c['quantity']:8s} reduced {c['reduced']:8.4f} continuum "
+                f"{c['continuum']:8.4f} ({c['error_pct']:+6.1f} %; mesh change "
+                f"{c['mesh_change_pct']:+.2f} %)",
+                file=sys.stderr,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,244 @@
+"""The model-form study: the cells in 3-D against the reduced beams, and what follows.
+
+run_study() returns the JSON document of `python -m simulator.continuum`: `cases`, one per
+(cell type, quantity), each with the reduced model's value, the continuum's on its finest
+mesh, error_pct = 100 (reduced - continuum) / |continuum| and the mesh-convergence rows;
+`corrections`: the declared beam corrections against the same continuum values, and the
+whole actuator's angle with and without them (the reduced model's own solver).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from simulator.continuum.cell import beam_cell, continuum_cell
+from simulator.continuum.correction import effective_widths, rigid_joint_offsets
+from simulator.design import Design
+
+FULL_MESHES_MM = (1.0, 0.6, 0.4, 0.3)
+QUICK_MESHES_MM = FULL_MESHES_MM[:2]
+QUANTITIES = {
+    "nu_zs": "Poisson's ratio, stretched along the tube (z): -eps_s / eps_z",
+    "E_z_MPa": "effective modulus along z, MPa (force over the cell's gross section w t)",
+    "nu_sz": "Poisson's ratio, stretched around the tube (s): -eps_z / eps_s",
+    "E_s_MPa": "effective modulus around s, MPa (force over the cell's gross section l t)",
+}
+KIND_NAMES = {"N": "NPR", "P": "PPR"}
+ACTUATOR_PRESSURES_KPA = (5.0, 15.0, 25.0)
+
+
+def _say(progress, text: str) -> None:
+    if progress is not None:
+        progress(text)
+
+
+def cell_geometry(design: Design) -> dict:
+    d = design
+    return {
+        "w": d.w_mm,
+        "l": d.l_mm,
+        "g": d.g_mm,
+        "b": d.b_mm,
+        "t": d.t_mm,
+        "E": d.E_MPa,
+        "nu": d.nu,
+    }
+
+
+def pct(a: float, ref: float) -> float:
+    return 100.0 * (a - ref) / abs(ref)
+
+
+def cell_cases(design: Design, meshes_mm=FULL_MESHES_MM, progress=None) -> tuple[list, dict]:
+    """The 8 cell cases (2 types x 4 quantities) and the raw continuum rows per type."""
+    geo = cell_geometry(design)
+    cases, raw = [], {}
+    for kind in ("N", "P"):
+        red = beam_cell(kind, **geo)
+        rows = []
+        for h in meshes_mm:
+            r = continuum_cell(kind, **geo, h=h)
+            rows.append(r)
+            q = r.quantities()
+            _say(
+                progress,
+                f"cell {KIND_NAMES[kind]} h = {h:g} mm: {r.dofs} dofs, {r.wall_s:.1f} s, "
+                + ", ".join(f"{k} {v:.4g}" for k, v in q.items()),
+            )
+        raw[kind] = {"reduced": red, "continuum": rows}
+        for qname, desc in QUANTITIES.items():
+            vals = [r.quantities()[qname] for r in rows]
+            fine = vals[-1]
+            change = pct(vals[-1], vals[-2]) if len(vals) > 1 else None
+            cases.append(
+                {
+                    "name": f"cell {KIND_NAMES[kind]}",
+                    "quantity": qname,
+                    "description": desc,
+                    "reduced": red.quantities()[qname],
+                    "reduced_dofs": red.dofs,
+                    "continuum": fine,
+                    "error_pct": pct(red.quantities()[qname], fine),
+                    "mesh_change_pct": change,  # finest vs the one before it
+                    "meshes": [
+                        {"h_mm": r.h_mm, "dofs": int(r.dofs), "value": v, "wall_s": r.wall_s}
+                        for r, v in zip(rows, vals)
+                    ],
+                }
+            )
+    return cases, raw
+
+
+def effective_width(kind: str, geo: dict, target_E_z: float) -> float:
+    """The in-surface width whose beam cell has the continuum's axial modulus E_z."""
+    from scipy.optimize import brentq
+
+    def f(b):
+        return beam_cell(kind, **{**geo, "b": b}).E_z_MPa - target_E_z
+
+    return float(brentq(f, 0.5 * geo["b"], 3.0 * geo["b"], xtol=1e-5))
+
+
+def actuator_angles(design: Design, correct=None, pressures=ACTUATOR_PRESSURES_KPA) -> list:
+    """The reduced model's tip angle (deg) through the pressures, its beams corrected by
+    correct(model) (None: the reduced model as is; then this equals path.solve_path)."""
+    from simulator.geometry import build_model
+    from simulator.path import DEFAULT_NSUB, DEFAULT_TUBE_NODES
+    from simulator.solver import Problem, continuation
+
+    model = build_model(design, nsub=DEFAULT_NSUB, tube_nodes=DEFAULT_TUBE_NODES)
+    if correct is not None:
+        correct(model)
+    problem = Problem(model)
+    run = continuation(problem, list(pressures), dp0=5.0, unit=" kPa")
+    c = model.master
+    out = []
+    for p, s in run.states:
+        out.append((p, math.degrees(math.acos(float(np.clip(s.R[c][2, 2], -1.0, 1.0))))))
+    return out
+
+
+def corrections(design: Design, raw: dict, progress=None, actuator: bool = True) -> dict:
+    """Both declared corrections against the continuum's finest values."""
+    geo = cell_geometry(design)
+    fine = {k: raw[k]["continuum"][-1].quantities() for k in raw}
+    out = {}
+    rj = {k: beam_cell(k, **geo, section=rigid_joint_offsets).quantities() for k in raw}
+    b_eff = {k: effective_width(k, geo, fine[k]["E_z_MPa"]) for k in raw}
+
+    def eff_section(kind):
+        def apply(model):
+            effective_widths(model, geo["E"], geo["nu"], geo["t"], {kind: b_eff[kind]})
+
+        return apply
+
+    ew = {k: beam_cell(k, **geo, section=eff_section(k)).quantities() for k in raw}
+    for name, vals, doc in (
+        (
+            "rigid_joint_offsets",
+            rj,
+            "rigid end zones b/2 at every joint: EA, GJ x L/L', EI x (L/L')^3 (Masters-Evans)",
+        ),
+        (
+            "effective_widths",
+            ew,
+            "per cell type the width b whose beam cell has the continuum's E_z (fitted on E_z "
+            "only; nu_zs, nu_sz, E_s are then checks)",
+        ),
+    ):
+        out[name] = {
+            "doc": doc,
+            "cells": {
+                KIND_NAMES[k]: {
+                    q: {"corrected": v, "error_pct": pct(v, fine[k][q])} for q, v in vals[k].items()
+                }
+                for k in vals
+            },
+        }
+    out["effective_widths"]["b_mm"] = {KIND_NAMES[k]: v for k, v in b_eff.items()}
+    if actuator:
+        t0 = time.perf_counter()
+        before = actuator_angles(design)
+        _say(progress, f"actuator, reduced model: {before} ({time.perf_counter() - t0:.1f} s)")
+        out["actuator_before"] = [{"pressure_kPa": p, "angle_deg": a} for p, a in before]
+        for name, fn in (
+            ("rigid_joint_offsets", rigid_joint_offsets),
+            (
+                "effective_widths",
+                lambda m: effective_widths(m, geo["E"], geo["nu"], geo["t"], b_eff),
+            ),
+        ):
+            t0 = time.perf_counter()
+            after = actuator_angles(design, fn)
+            _say(progress, f"actuator, {name}: {after} ({time.perf_counter() - t0:.1f} s)")
+            out[name]["actuator"] = [{"pressure_kPa": p, "angle_deg": a} for p, a in after]
+    return out
+
+
+def slender_check(design: Design, b: float, meshes_mm, progress=None) -> dict:
+    """The same cell comparison with slender struts: the gap must shrink (beam theory's
+    limit), which tells a model-form gap from an error of either code."""
+    geo = {**cell_geometry(design), "b": b}
+    out = {"b_mm": b, "cells": {}}
+    for kind in ("N", "P"):
+        red = beam_cell(kind, **geo).quantities()
+        rows = []
+        for h in meshes_mm:
+            r = continuum_cell(kind, **geo, h=h)
+            rows.append({"h_mm": h, "dofs": int(r.dofs), **r.quantities()})
+            _say(progress, f"slender b = {b:g} {KIND_NAMES[kind]} h = {h:g}: {rows[-1]}")
+        out["cells"][KIND_NAMES[kind]] = {
+            "reduced": red,
+            "meshes": rows,
+            "error_pct": {q: pct(red[q], rows[-1][q]) for q in red},
+        }
+    return out
+
+
+def run_study(design: Design | None = None, quick: bool = False, progress=None) -> dict:
+    """The whole study (quick: the coarsest two meshes of the cell cases, nothing else)."""
+    from simulator.provenance import core_fingerprint
+
+    design = Design() if design is None else design
+    t0 = time.perf_counter()
+    meshes = QUICK_MESHES_MM if quick else FULL_MESHES_MM
+    cases, raw = cell_cases(design, meshes, progress)
+    doc = {
+        "schema": "softbend.continuum/1",
+        "quick": quick,
+        "design": design.to_dict(),
+        "method": {
+            "continuum": "scikit-fem, linear elasticity, quadratic (P2) tetrahedra of a gmsh "
+            "mesh of the cell solid (struts b wide, disc joints of diameter b, extruded t)",
+            "reduced": "simulator.mechanics.beam_hessian (the reduced model's beam) at the "
+            "reference state, one element per strut",
+            "boundary_conditions": "periodic lattice of one cell type as symmetry planes",
+        },
+        "cases": cases,
+    }
+    doc["corrections"] = corrections(design, raw, progress, actuator=not quick)
+    if not quick:
+        doc["slender_check"] = slender_check(design, 0.8, (0.5, 0.35), progress)
+    doc["wall_s"] = time.perf_counter() - t0
+    doc["core_fingerprint"] = core_fingerprint()
+    doc["machine"] = _machine()
+    return doc
+
+
+def _machine() -> dict:
+    import os
+    import platform
+
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = None
+    return {"cpus": os.cpu_count(), "python": platform.python_version(), "load_1min": load}
+
+
+def stderr_progress(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)

@@ -4,9 +4,11 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 # Debian packages the project needs: the AVR toolchain, simavr for firmware-in-the-loop,
-# avrdude to flash a Nano, chromium to test the HTML report as a person would.
+# avrdude to flash a Nano, chromium to test the HTML report as a person would; the
+# shared libraries the PyPI gmsh wheel links (simulator.continuum's mesher: GL, GLU, X).
 APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config \
-                avrdude make gcc chromium
+                avrdude make gcc chromium \
+                libglu1-mesa libgl1 libxcursor1 libxft2 libxinerama1 libgomp1
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: setup setup-system setup-python test test-fast test-load lint demo bench firmware firmware-sim \

@@ -474,6 +474,9 @@ def document(results: dict, fig_dir: Path, rel: str, context: dict | None = None
     study = fig_dir / "identify" / "identify.json"
     if study.exists():  # the identification study is its own command's; shown when run
         results = {**results, "identify": json.loads(study.read_text())}
+    continuum = fig_dir / "continuum.json"
+    if continuum.exists():  # the model-form study: python -m simulator.continuum's own file
+        results = {**results, "continuum": json.loads(continuum.read_text())}
     return render_markdown(results, rel, context or render_context())
 
 

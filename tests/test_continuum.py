@@ -125,3 +125,18 @@ def test_pipeline_on_a_coarse_mesh():
         assert sign * r.nu_zs > 0 and sign * r.nu_sz > 0
         assert r.E_z_MPa > beams.E_z_MPa and r.E_s_MPa > beams.E_s_MPa
         assert r.dofs > 1000
+
+
+def test_ring_machinery_on_the_bare_tube_is_the_thick_walled_cylinder():
+    """The ring's conditions (pressure on the inner face, the cap's load on the plane
+    section, mirror planes) on the bare tube: closed-end thick cylinder (Lame),
+    eps_z = P r_i^2 / (r_o^2 - r_i^2) (1 - 2 nu) / E, no curvature. nu = 0.3 here (at the
+    rubber's 0.49 the axial strain nearly vanishes and would check little)."""
+    from simulator.continuum.ring import continuum_ring
+
+    d = Design()
+    r = continuum_ring(d, 2.0, rubber_nu=0.3, lattice=False)
+    ri, ro, E = d.R_mm - d.T_mm, d.R_mm, 2 * d.mu_MPa * 1.3
+    eps_z = 1e-3 * ri**2 / (ro**2 - ri**2) * (1 - 0.6) / E
+    assert r.eps0_per_kPa == pytest.approx(eps_z, rel=0.02)  # measured 0.72 % (facets)
+    assert abs(r.kappa_per_kPa * d.R_mm) < 1e-4 * eps_z

@@ -12,7 +12,7 @@ import json
 import pathlib
 import sys
 
-from simulator.continuum.study import run_study, stderr_progress
+from simulator.continuum.study import run_study, stderr_progress, update_ring
 
 RESULTS = pathlib.Path(__file__).resolve().parent.parent / "reproduction" / "continuum.json"
 
@@ -27,12 +27,24 @@ def main(argv: list[str] | None = None) -> int:
         help="write the JSON here (default: full run "
         "to simulator/reproduction/continuum.json, quick run nowhere)",
     )
+    ap.add_argument(
+        "--only-ring",
+        action="store_true",
+        help="recompute only the ring cases of the recorded results file (or --out)",
+    )
     args = ap.parse_args(argv)
     if args.out is not None and not args.out.parent.is_dir():
         print(f"error: no folder {args.out.parent} for --out", file=sys.stderr)
         return 2
-    doc = run_study(quick=args.quick, progress=stderr_progress)
-    out = args.out if args.out is not None else (None if args.quick else RESULTS)
+    if args.only_ring:
+        out = args.out if args.out is not None else RESULTS
+        if not out.is_file():
+            print(f"error: --only-ring needs a recorded study in {out}", file=sys.stderr)
+            return 2
+        doc = update_ring(json.loads(out.read_text()), progress=stderr_progress)
+    else:
+        doc = run_study(quick=args.quick, progress=stderr_progress)
+        out = args.out if args.out is not None else (None if args.quick else RESULTS)
     text = json.dumps(doc, indent=1, sort_keys=True)
     if out is not None:
         out.write_text(text + "\n")

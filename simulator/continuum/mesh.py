@@ -93,3 +93,32 @@ def box_mesh(w: float, l: float, t: float, h: float) -> tuple[np.ndarray, np.nda
     gmsh.model.occ.addBox(0.0, 0.0, 0.0, w, l, t)
     gmsh.model.occ.synchronize()
     return _tets(gmsh, h)
+
+
+def _tets_groups(gmsh, h: float, groups: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mesh the current model; tetrahedra tagged by group: {name: [volume tags]} in order.
+
+    Returns points (3, N), tets (4, ne), group index (ne,) of each tet."""
+    gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", h / 3)
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+    gmsh.option.setNumber("Mesh.Algorithm3D", 1)
+    gmsh.model.mesh.generate(3)
+    tag, xyz, _ = gmsh.model.mesh.getNodes()
+    index = np.zeros(int(tag.max()) + 1, np.int64)
+    index[tag.astype(np.int64)] = np.arange(len(tag))
+    tets, gid = [], []
+    for gi, vols in enumerate(groups.values()):
+        for v in vols:
+            types, _, conn = gmsh.model.mesh.getElements(3, v)
+            for ty, cn in zip(types, conn):
+                if ty == 4:
+                    tt = index[cn.astype(np.int64)].reshape(-1, 4)
+                    tets.append(tt)
+                    gid.append(np.full(len(tt), gi))
+    tets = np.vstack(tets).T
+    pts = xyz.reshape(-1, 3).T.copy()
+    used = np.unique(tets)
+    remap = -np.ones(pts.shape[1], np.int64)
+    remap[used] = np.arange(len(used))
+    return pts[:, used], remap[tets], np.concatenate(gid)

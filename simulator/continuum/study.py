@@ -199,7 +199,61 @@ def slender_check(design: Design, b: float, meshes_mm, progress=None) -> dict:
     return out
 
 
-def run_study(design: Design | None = None, quick: bool = False, progress=None) -> dict:
+RING_MESHES_MM = (2.0, 1.4, 1.0)
+RING_QUANTITIES = {
+    "eps_axial_NPR_per_kPa": "axial strain of the NPR half at radius R, per kPa (linear)",
+    "eps_axial_PPR_per_kPa": "axial strain of the PPR half at radius R, per kPa (linear)",
+    "curvature_per_m_per_kPa": "curvature of the axis, 1/m per kPa (bending angle per length)",
+}
+
+
+def ring_cases(design: Design, meshes_mm=RING_MESHES_MM, progress=None) -> list:
+    """The ring of cells on its tube segment (simulator.continuum.ring), 3 quantities."""
+    from simulator.continuum.ring import continuum_ring, reduced_ring
+
+    red = reduced_ring(design)
+    _say(progress, f"ring, reduced model: {red.quantities()}")
+    rows = []
+    for h in meshes_mm:
+        r = continuum_ring(design, h)
+        rows.append(r)
+        _say(progress, f"ring h = {h:g} mm: {r.dofs} dofs, {r.wall_s:.1f} s, {r.quantities()}")
+    cases = []
+    for qname, desc in RING_QUANTITIES.items():
+        vals = [float(r.quantities()[qname]) for r in rows]
+        rv = float(red.quantities()[qname])
+        cases.append(
+            {
+                "name": "ring",
+                "quantity": qname,
+                "description": desc,
+                "reduced": rv,
+                "reduced_dofs": red.dofs,
+                "continuum": vals[-1],
+                "error_pct": pct(rv, vals[-1]),
+                "mesh_change_pct": pct(vals[-1], vals[-2]) if len(vals) > 1 else None,
+                "meshes": [
+                    {"h_mm": r.h_mm, "dofs": int(r.dofs), "value": v, "wall_s": r.wall_s}
+                    for r, v in zip(rows, vals)
+                ],
+            }
+        )
+    return cases
+
+
+def update_ring(doc: dict, design: Design | None = None, progress=None) -> dict:
+    """Replace the ring cases of a recorded study (the cells' part is kept as it is)."""
+    design = Design() if design is None else design
+    t0 = time.perf_counter()
+    cases = [c for c in doc.get("cases", []) if c["name"] != "ring"]
+    doc["cases"] = cases + ring_cases(design, RING_MESHES_MM, progress)
+    doc["ring_wall_s"] = time.perf_counter() - t0
+    return doc
+
+
+def run_study(
+    design: Design | None = None, quick: bool = False, progress=None, ring: bool = True
+) -> dict:
     """The whole study (quick: the coarsest two meshes of the cell cases, nothing else)."""
     from simulator.provenance import core_fingerprint
 
@@ -207,6 +261,8 @@ def run_study(design: Design | None = None, quick: bool = False, progress=None) 
     t0 = time.perf_counter()
     meshes = QUICK_MESHES_MM if quick else FULL_MESHES_MM
     cases, raw = cell_cases(design, meshes, progress)
+    if ring and not quick:
+        cases += ring_cases(design, RING_MESHES_MM, progress)
     doc = {
         "schema": "softbend.continuum/1",
         "quick": quick,

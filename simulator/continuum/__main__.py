@@ -12,7 +12,7 @@ import json
 import pathlib
 import sys
 
-from simulator.continuum.study import run_study, stderr_progress, update_ring
+from simulator.continuum.study import run_study, stderr_progress, update_corrections, update_ring
 
 RESULTS = pathlib.Path(__file__).resolve().parent.parent / "reproduction" / "continuum.json"
 
@@ -32,16 +32,25 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="recompute only the ring cases of the recorded results file (or --out)",
     )
+    ap.add_argument(
+        "--only-corrections",
+        action="store_true",
+        help="recompute only the corrections, from the recorded continuum values",
+    )
     args = ap.parse_args(argv)
     if args.out is not None and not args.out.parent.is_dir():
         print(f"error: no folder {args.out.parent} for --out", file=sys.stderr)
         return 2
-    if args.only_ring:
+    if args.only_ring or args.only_corrections:
         out = args.out if args.out is not None else RESULTS
         if not out.is_file():
-            print(f"error: --only-ring needs a recorded study in {out}", file=sys.stderr)
+            print(f"error: --only-* needs a recorded study in {out}", file=sys.stderr)
             return 2
-        doc = update_ring(json.loads(out.read_text()), progress=stderr_progress)
+        doc = json.loads(out.read_text())
+        if args.only_ring:
+            doc = update_ring(doc, progress=stderr_progress)
+        if args.only_corrections:
+            doc = update_corrections(doc, progress=stderr_progress)
     else:
         doc = run_study(quick=args.quick, progress=stderr_progress)
         out = args.out if args.out is not None else (None if args.quick else RESULTS)

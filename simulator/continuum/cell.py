@@ -154,6 +154,7 @@ def beam_cell(
     section: optional callable (model) -> None that changes the beams' properties in place
     (a correction, see simulator.continuum.correction); None is the reduced model as is."""
     model = flat_patch_model(kind, w, l, g, 1, 1, E=E, b=b, t=t)
+    model.beam_kind = np.full(len(model.beams), kind)  # as build_model marks them
     X = model.X  # (s, z, 0); GJ there uses nu = 0.3 (out of plane: unused in this planar case)
     on_s0 = np.abs(X[:, 0]) < 1e-9
     on_sw = np.abs(X[:, 0] - w) < 1e-9

@@ -122,13 +122,22 @@ def actuator_angles(design: Design, correct=None, pressures=ACTUATOR_PRESSURES_K
     return out
 
 
-def corrections(design: Design, raw: dict, progress=None, actuator: bool = True) -> dict:
-    """Both declared corrections against the continuum's finest values."""
+def fine_values(cases: list) -> dict:
+    """{kind: {quantity: the continuum's finest value}} of the cell cases."""
+    out: dict = {}
+    for c in cases:
+        for k, name in KIND_NAMES.items():
+            if c["name"] == f"cell {name}":
+                out.setdefault(k, {})[c["quantity"]] = c["continuum"]
+    return out
+
+
+def corrections(design: Design, fine: dict, progress=None, actuator: bool = True) -> dict:
+    """Both declared corrections against the continuum's finest values fine_values()."""
     geo = cell_geometry(design)
-    fine = {k: raw[k]["continuum"][-1].quantities() for k in raw}
     out = {}
-    rj = {k: beam_cell(k, **geo, section=rigid_joint_offsets).quantities() for k in raw}
-    b_eff = {k: effective_width(k, geo, fine[k]["E_z_MPa"]) for k in raw}
+    rj = {k: beam_cell(k, **geo, section=rigid_joint_offsets).quantities() for k in fine}
+    b_eff = {k: effective_width(k, geo, fine[k]["E_z_MPa"]) for k in fine}
 
     def eff_section(kind):
         def apply(model):
@@ -136,7 +145,7 @@ def corrections(design: Design, raw: dict, progress=None, actuator: bool = True)
 
         return apply
 
-    ew = {k: beam_cell(k, **geo, section=eff_section(k)).quantities() for k in raw}
+    ew = {k: beam_cell(k, **geo, section=eff_section(k)).quantities() for k in fine}
     for name, vals, doc in (
         (
             "rigid_joint_offsets",
@@ -241,6 +250,13 @@ def ring_cases(design: Design, meshes_mm=RING_MESHES_MM, progress=None) -> list:
     return cases
 
 
+def update_corrections(doc: dict, design: Design | None = None, progress=None) -> dict:
+    """Recompute the corrections of a recorded study from its recorded continuum values."""
+    design = Design() if design is None else design
+    doc["corrections"] = corrections(design, fine_values(doc["cases"]), progress)
+    return doc
+
+
 def update_ring(doc: dict, design: Design | None = None, progress=None) -> dict:
     """Replace the ring cases of a recorded study (the cells' part is kept as it is)."""
     design = Design() if design is None else design
@@ -276,7 +292,7 @@ def run_study(
         },
         "cases": cases,
     }
-    doc["corrections"] = corrections(design, raw, progress, actuator=not quick)
+    doc["corrections"] = corrections(design, fine_values(cases), progress, actuator=not quick)
     if not quick:
         doc["slender_check"] = slender_check(design, 0.8, (0.5, 0.35), progress)
     doc["wall_s"] = time.perf_counter() - t0

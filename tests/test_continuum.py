@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -85,16 +83,15 @@ def test_rigid_joint_offsets_by_hand():
     assert m.EIz[bar] == pytest.approx(EIz0[bar] * (Lb / (Lb - 0.785)) ** 3, rel=1e-12)
 
 
-def test_cli_bad_out_folder_is_a_one_line_error():
-    proc = subprocess.run(
-        [sys.executable, "-m", "simulator.continuum", "--quick", "--out", "/no/such/dir/x.json"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert proc.returncode == 2
-    assert proc.stdout == ""
-    assert len(proc.stderr.strip().splitlines()) == 1
+def test_cli_bad_out_folder_is_a_one_line_error(capsys, tmp_path):
+    """Exit 2 with one line on stderr, nothing on stdout, nothing solved or written."""
+    from simulator.continuum.__main__ import main
+
+    assert main(["--quick", "--out", "/no/such/dir/x.json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1
+    assert main(["--only-ring", "--out", str(tmp_path / "none.json")]) == 2
+    assert not (tmp_path / "none.json").exists()
 
 
 def test_recorded_study_has_the_issues_fields():
@@ -120,7 +117,7 @@ def test_pipeline_on_a_coarse_mesh():
     effects (NPR negative, PPR positive, both ways), and a stiffer cell than the beams'
     (the joints: the reduced model's point joints leave the struts their full length)."""
     for kind, sign in (("N", -1.0), ("P", 1.0)):
-        r = continuum_cell(kind, **GEO, h=1.5)
+        r = continuum_cell(kind, **GEO, h=2.0)
         beams = beam_cell(kind, **GEO)
         assert sign * r.nu_zs > 0 and sign * r.nu_sz > 0
         assert r.E_z_MPa > beams.E_z_MPa and r.E_s_MPa > beams.E_s_MPa

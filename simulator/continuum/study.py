@@ -122,6 +122,42 @@ def actuator_angles(design: Design, correct=None, pressures=ACTUATOR_PRESSURES_K
     return out
 
 
+def extrapolate(meshes: list) -> dict | None:
+    """Richardson's estimate from the last three meshes: f(h) = f0 + C h^p solved for
+    f0, C, p (None when the values do not change monotonically or p leaves [0.3, 6]).
+    An estimate of where the reference converges, not a measurement: with p from three
+    meshes it is uncertain by about its distance from the finest value."""
+    from scipy.optimize import brentq
+
+    if len(meshes) < 3:
+        return None
+    (h1, f1), (h2, f2), (h3, f3) = [(m["h_mm"], m["value"]) for m in meshes[-3:]]
+    if (f2 - f1) * (f3 - f2) <= 0:
+        return None
+    ratio = (f2 - f1) / (f3 - f2)
+
+    def g(q):
+        return (h1**q - h2**q) / (h2**q - h3**q) - ratio
+
+    try:
+        q = brentq(g, 0.3, 6.0)
+    except ValueError:
+        return None
+    c = (f2 - f3) / (h2**q - h3**q)
+    f0 = f3 - c * h3**q
+    return {"value": float(f0), "order": float(q), "finest_off_pct": pct(f3, f0)}
+
+
+def derive(doc: dict) -> dict:
+    """Add to each case what its recorded meshes say: the extrapolated value and the
+    reduced model's error against it (error_extrapolated_pct)."""
+    for c in doc.get("cases", []):
+        ex = extrapolate(c["meshes"])
+        c["extrapolated"] = ex
+        c["error_extrapolated_pct"] = None if ex is None else pct(c["reduced"], ex["value"])
+    return doc
+
+
 def fine_values(cases: list) -> dict:
     """{kind: {quantity: the continuum's finest value}} of the cell cases."""
     out: dict = {}
@@ -254,7 +290,7 @@ def update_corrections(doc: dict, design: Design | None = None, progress=None) -
     """Recompute the corrections of a recorded study from its recorded continuum values."""
     design = Design() if design is None else design
     doc["corrections"] = corrections(design, fine_values(doc["cases"]), progress)
-    return doc
+    return derive(doc)
 
 
 def update_ring(doc: dict, design: Design | None = None, progress=None) -> dict:
@@ -264,7 +300,7 @@ def update_ring(doc: dict, design: Design | None = None, progress=None) -> dict:
     cases = [c for c in doc.get("cases", []) if c["name"] != "ring"]
     doc["cases"] = cases + ring_cases(design, RING_MESHES_MM, progress)
     doc["ring_wall_s"] = time.perf_counter() - t0
-    return doc
+    return derive(doc)
 
 
 def run_study(
@@ -298,7 +334,7 @@ def run_study(
     doc["wall_s"] = time.perf_counter() - t0
     doc["core_fingerprint"] = core_fingerprint()
     doc["machine"] = _machine()
-    return doc
+    return derive(doc)
 
 
 def _machine() -> dict:

@@ -12,7 +12,13 @@ import json
 import pathlib
 import sys
 
-from simulator.continuum.study import run_study, stderr_progress, update_corrections, update_ring
+from simulator.continuum.study import (
+    run_study,
+    stderr_progress,
+    update_corrections,
+    update_ring,
+    update_ring_trend,
+)
 
 RESULTS = pathlib.Path(__file__).resolve().parent.parent / "reproduction" / "continuum.json"
 
@@ -33,6 +39,11 @@ def main(argv: list[str] | None = None) -> int:
         help="recompute only the ring cases of the recorded results file (or --out)",
     )
     ap.add_argument(
+        "--only-ring-trend",
+        action="store_true",
+        help="recompute only the ring at n = 6 and 10 (two coarse meshes)",
+    )
+    ap.add_argument(
         "--only-corrections",
         action="store_true",
         help="recompute only the corrections, from the recorded continuum values",
@@ -41,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None and not args.out.parent.is_dir():
         print(f"error: no folder {args.out.parent} for --out", file=sys.stderr)
         return 2
-    if args.only_ring or args.only_corrections:
+    if args.only_ring or args.only_corrections or args.only_ring_trend:
         out = args.out if args.out is not None else RESULTS
         if not out.is_file():
             print(f"error: --only-* needs a recorded study in {out}", file=sys.stderr)
@@ -49,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         doc = json.loads(out.read_text())
         if args.only_ring:
             doc = update_ring(doc, progress=stderr_progress)
+        if args.only_ring_trend:
+            doc = update_ring_trend(doc, progress=stderr_progress)
         if args.only_corrections:
             doc = update_corrections(doc, progress=stderr_progress)
     else:

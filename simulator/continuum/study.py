@@ -286,6 +286,42 @@ def ring_cases(design: Design, meshes_mm=RING_MESHES_MM, progress=None) -> list:
     return cases
 
 
+TREND_NS = (6, 10)
+TREND_MESHES_MM = (2.0, 1.4)
+
+
+def ring_trend(design: Design, ns=TREND_NS, meshes_mm=TREND_MESHES_MM, progress=None) -> dict:
+    """The ring's curvature at other n on two coarse meshes: whether the reduced model's
+    excess grows with the cells' stubbiness (larger n). Read at the same mesh size as the
+    n = 8 ring's rows, so the reference's mesh error largely cancels in the comparison."""
+    from simulator.continuum.ring import continuum_ring, reduced_ring
+
+    q = "curvature_per_m_per_kPa"
+    out = {"quantity": q, "meshes_mm": list(meshes_mm), "by_n": {}}
+    for n in ns:
+        d = design.replace(n=n)
+        red = float(reduced_ring(d).quantities()[q])
+        rows = []
+        for h in meshes_mm:
+            r = continuum_ring(d, h)
+            rows.append({"h_mm": h, "dofs": int(r.dofs), "value": float(r.quantities()[q])})
+            _say(
+                progress, f"ring n = {n} h = {h:g} mm: {r.dofs} dofs, {r.wall_s:.1f} s, {rows[-1]}"
+            )
+        out["by_n"][str(n)] = {
+            "reduced": red,
+            "meshes": rows,
+            "error_pct": [pct(red, m["value"]) for m in rows],
+        }
+    return out
+
+
+def update_ring_trend(doc: dict, design: Design | None = None, progress=None) -> dict:
+    design = Design() if design is None else design
+    doc["ring_trend"] = ring_trend(design, progress=progress)
+    return derive(doc)
+
+
 def update_corrections(doc: dict, design: Design | None = None, progress=None) -> dict:
     """Recompute the corrections of a recorded study from its recorded continuum values."""
     design = Design() if design is None else design
@@ -331,6 +367,8 @@ def run_study(
     doc["corrections"] = corrections(design, fine_values(cases), progress, actuator=not quick)
     if not quick:
         doc["slender_check"] = slender_check(design, 0.8, (0.5, 0.35), progress)
+        if ring:
+            doc["ring_trend"] = ring_trend(design, progress=progress)
     doc["wall_s"] = time.perf_counter() - t0
     doc["core_fingerprint"] = core_fingerprint()
     doc["machine"] = _machine()

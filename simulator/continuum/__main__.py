@@ -17,6 +17,7 @@ from simulator.continuum.study import (
     stderr_progress,
     update_corrections,
     update_ring,
+    update_ring_interface,
     update_ring_trend,
 )
 
@@ -44,6 +45,11 @@ def main(argv: list[str] | None = None) -> int:
         help="recompute only the ring at n = 6 and 10 (two coarse meshes)",
     )
     ap.add_argument(
+        "--only-ring-interface",
+        action="store_true",
+        help="recompute only the ring with the tube's mid-surface at R (two coarse meshes)",
+    )
+    ap.add_argument(
         "--only-corrections",
         action="store_true",
         help="recompute only the corrections, from the recorded continuum values",
@@ -52,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None and not args.out.parent.is_dir():
         print(f"error: no folder {args.out.parent} for --out", file=sys.stderr)
         return 2
-    if args.only_ring or args.only_corrections or args.only_ring_trend:
+    only = (args.only_ring, args.only_corrections, args.only_ring_trend, args.only_ring_interface)
+    if any(only):
         out = args.out if args.out is not None else RESULTS
         if not out.is_file():
             print(f"error: --only-* needs a recorded study in {out}", file=sys.stderr)
@@ -62,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
             doc = update_ring(doc, progress=stderr_progress)
         if args.only_ring_trend:
             doc = update_ring_trend(doc, progress=stderr_progress)
+        if args.only_ring_interface:
+            doc = update_ring_interface(doc, progress=stderr_progress)
         if args.only_corrections:
             doc = update_corrections(doc, progress=stderr_progress)
     else:

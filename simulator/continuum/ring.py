@@ -58,13 +58,16 @@ class RingResponse:
         }
 
 
-def ring_mesh(design: Design, h: float, lattice: bool = True):
+def ring_mesh(design: Design, h: float, lattice: bool = True, interface_offset_mm: float = 0.0):
     """Tetrahedra of the half ring in unrolled (s, z, r), mapped to the cylinder.
 
     Returns points (3, N) in x, y, z mm, tets (4, ne), and (ne,) bool: is lattice.
-    lattice=False: the bare tube (a check against the thick-walled cylinder)."""
+    lattice=False: the bare tube (a check against the thick-walled cylinder).
+    interface_offset_mm: the bonded interface at R + offset (default 0: at R; T/2 puts the
+    tube's mid-surface at R, the lattice outside it); s stays the arc length at R."""
     d = design
     w, l, g, b, R = d.w_mm, d.l_mm, d.g_mm, d.b_mm, d.R_mm
+    Ri = R + interface_offset_mm
     lat = build_lattice([d.cell_types()[0]], w, l, g, periodic=True)
     period = lat.period
     s0, s1 = 4 * w, 12 * w  # mirror planes: middle of the NPR half, middle of the PPR half
@@ -88,7 +91,7 @@ def ring_mesh(design: Design, h: float, lattice: bool = True):
             shapes.append((2, rect))
             for x, y in (a, c):
                 shapes.append((2, occ.addDisk(x, y, 0.0, b / 2, b / 2)))
-    tube = occ.addBox(s0, 0.0, R - d.T_mm, s1 - s0, l / 2, d.T_mm)
+    tube = occ.addBox(s0, 0.0, Ri - d.T_mm, s1 - s0, l / 2, d.T_mm)
     if not lattice:
         occ.synchronize()
         pts, tets, group = _tets_groups(gmsh, h, {"tube": [tube]})
@@ -98,7 +101,7 @@ def ring_mesh(design: Design, h: float, lattice: bool = True):
     lat2d, _ = occ.intersect(fused, [(2, box)])
     lat3d = occ.extrude(lat2d, 0, 0, d.t_mm)
     lat_vols = [e for e in lat3d if e[0] == 3]
-    occ.translate(lat_vols, 0, 0, R)
+    occ.translate(lat_vols, 0, 0, Ri)
     out, out_map = occ.fragment([(3, tube)], lat_vols)
     occ.synchronize()
     tube_vols = [e[1] for e in out_map[0]]
@@ -115,7 +118,11 @@ def _to_cylinder(pts: np.ndarray, R: float) -> np.ndarray:
 
 
 def continuum_ring(
-    design: Design, h: float, rubber_nu: float = RUBBER_NU, lattice: bool = True
+    design: Design,
+    h: float,
+    rubber_nu: float = RUBBER_NU,
+    lattice: bool = True,
+    interface_offset_mm: float = 0.0,
 ) -> RingResponse:
     """The half ring in 3-D (linear elasticity, P2 tetrahedra), per kPa."""
     from skfem import (
@@ -132,7 +139,7 @@ def continuum_ring(
 
     t0 = time.perf_counter()
     d = design
-    p, c, is_lat = ring_mesh(d, h, lattice)
+    p, c, is_lat = ring_mesh(d, h, lattice, interface_offset_mm)
     mesh = MeshTet(np.ascontiguousarray(p), np.ascontiguousarray(c))
     e = ElementVector(ElementTetP2())
     basis = Basis(mesh, e)
@@ -150,7 +157,7 @@ def continuum_ring(
     K = asm(form(E_r, rubber_nu), Basis(mesh, e, elements=np.flatnonzero(~is_lat)))
     if is_lat.any():
         K = K + asm(form(d.E_MPa, d.nu), Basis(mesh, e, elements=np.flatnonzero(is_lat)))
-    r_i = d.R_mm - d.T_mm
+    r_i = d.R_mm + interface_offset_mm - d.T_mm
     P = 1e-3  # 1 kPa in MPa
     inner = mesh.facets_satisfying(
         lambda x: np.abs(np.sqrt(x[0] ** 2 + x[1] ** 2) - r_i) < 0.02 * d.T_mm, boundaries_only=True

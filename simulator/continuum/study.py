@@ -316,6 +316,28 @@ def ring_trend(design: Design, ns=TREND_NS, meshes_mm=TREND_MESHES_MM, progress=
     return out
 
 
+def ring_interface_check(design: Design, meshes_mm=TREND_MESHES_MM, progress=None) -> dict:
+    """The one-surface question: the ring with the tube's mid-surface at R (lattice outside
+    it) instead of the interface at R, at the same meshes: how much the reduced model's
+    single surface leaves open."""
+    from simulator.continuum.ring import continuum_ring
+
+    rows = []
+    for h in meshes_mm:
+        r = continuum_ring(design, h, interface_offset_mm=design.T_mm / 2)
+        rows.append(
+            {"h_mm": h, "dofs": int(r.dofs), **{k: float(v) for k, v in r.quantities().items()}}
+        )
+        _say(progress, f"ring, tube mid-surface at R, h = {h:g} mm: {r.wall_s:.1f} s, {rows[-1]}")
+    return {"interface_offset_mm": design.T_mm / 2, "meshes": rows}
+
+
+def update_ring_interface(doc: dict, design: Design | None = None, progress=None) -> dict:
+    design = Design() if design is None else design
+    doc["ring_interface"] = ring_interface_check(design, progress=progress)
+    return derive(doc)
+
+
 def update_ring_trend(doc: dict, design: Design | None = None, progress=None) -> dict:
     design = Design() if design is None else design
     doc["ring_trend"] = ring_trend(design, progress=progress)
@@ -369,6 +391,7 @@ def run_study(
         doc["slender_check"] = slender_check(design, 0.8, (0.5, 0.35), progress)
         if ring:
             doc["ring_trend"] = ring_trend(design, progress=progress)
+            doc["ring_interface"] = ring_interface_check(design, progress=progress)
     doc["wall_s"] = time.perf_counter() - t0
     doc["core_fingerprint"] = core_fingerprint()
     doc["machine"] = _machine()

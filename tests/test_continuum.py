@@ -47,7 +47,7 @@ def test_slender_beam_cell_tends_to_gibson_ashby(kind):
     the struts' stretching, of relative size (b / L)^2: 1e-3 at b = 0.1 mm)."""
     r = beam_cell(kind, **{**GEO, "b": 0.1})
     ga = gibson_ashby_poisson(kind, GEO["w"], GEO["l"], GEO["g"])
-    assert r.nu_sz == pytest.approx(ga, rel=3e-3)  # measured 1.0e-4..2e-4
+    assert r.nu_sz == pytest.approx(ga, rel=3e-3)  # measured 1.1e-3 (both types)
 
 
 def test_beam_cell_agrees_with_the_reduced_models_flat_patch():
@@ -58,7 +58,7 @@ def test_beam_cell_agrees_with_the_reduced_models_flat_patch():
     b = 0.4
     one = beam_cell("P", **{**GEO, "b": b}).nu_sz
     patch = effective_poisson("P", GEO["w"], GEO["l"], GEO["g"], 8, 8, b=b, t=GEO["t"])
-    assert one == pytest.approx(patch, rel=0.03)  # measured: see the assertion message
+    assert one == pytest.approx(patch, rel=0.03)  # measured 1.4 %
 
 
 def test_rigid_joint_offsets_by_hand():

@@ -110,6 +110,15 @@ def ring_mesh(design: Design, h: float, lattice: bool = True, interface_offset_m
     return _to_cylinder(pts, R), tets, group == 0
 
 
+def inner_facets(mesh, r_i: float, tol: float) -> np.ndarray:
+    """Boundary facets whose three vertices lie on the radius r_i (by vertices, not by the
+    facet's midpoint: a flat facet's midpoint lies inside the cylinder by its sagitta)."""
+    f = mesh.boundary_facets()
+    xy = mesh.p[:2, mesh.facets[:, f]]  # (2, 3, nf)
+    r = np.sqrt(xy[0] ** 2 + xy[1] ** 2)
+    return f[np.all(np.abs(r - r_i) < tol, axis=0)]
+
+
 def _to_cylinder(pts: np.ndarray, R: float) -> np.ndarray:
     """Unrolled (s, z, r) to x, y, z: the arc length s is measured at radius R."""
     s, z, r = pts
@@ -159,9 +168,7 @@ def continuum_ring(
         K = K + asm(form(d.E_MPa, d.nu), Basis(mesh, e, elements=np.flatnonzero(is_lat)))
     r_i = d.R_mm + interface_offset_mm - d.T_mm
     P = 1e-3  # 1 kPa in MPa
-    inner = mesh.facets_satisfying(
-        lambda x: np.abs(np.sqrt(x[0] ** 2 + x[1] ** 2) - r_i) < 0.02 * d.T_mm, boundaries_only=True
-    )
+    inner = inner_facets(mesh, r_i, 0.02 * d.T_mm)
     fb = FacetBasis(mesh, e, facets=inner)
 
     @LinearForm

@@ -15,6 +15,7 @@ import sys
 from simulator.continuum.study import (
     run_study,
     stderr_progress,
+    update_actuator,
     update_corrections,
     update_ring,
     update_ring_interface,
@@ -50,6 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         help="recompute only the ring with the tube's mid-surface at R (two coarse meshes)",
     )
     ap.add_argument(
+        "--only-actuator",
+        action="store_true",
+        help="recompute only the whole actuator in 3-D (linear, coarse meshes)",
+    )
+    ap.add_argument(
         "--only-corrections",
         action="store_true",
         help="recompute only the corrections, from the recorded continuum values",
@@ -58,7 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None and not args.out.parent.is_dir():
         print(f"error: no folder {args.out.parent} for --out", file=sys.stderr)
         return 2
-    only = (args.only_ring, args.only_corrections, args.only_ring_trend, args.only_ring_interface)
+    only = (
+        args.only_ring,
+        args.only_corrections,
+        args.only_ring_trend,
+        args.only_ring_interface,
+        args.only_actuator,
+    )
     if any(only):
         out = args.out if args.out is not None else RESULTS
         if not out.is_file():
@@ -71,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             doc = update_ring_trend(doc, progress=stderr_progress)
         if args.only_ring_interface:
             doc = update_ring_interface(doc, progress=stderr_progress)
+        if args.only_actuator:
+            doc = update_actuator(doc, progress=stderr_progress)
         if args.only_corrections:
             doc = update_corrections(doc, progress=stderr_progress)
     else:

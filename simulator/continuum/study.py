@@ -286,6 +286,47 @@ def ring_cases(design: Design, meshes_mm=RING_MESHES_MM, progress=None) -> list:
     return cases
 
 
+ACTUATOR_MESHES_MM = (5.0, 4.0, 3.0)
+
+
+def actuator_case_of(reduced: float, reduced_dofs: int, rows: list) -> dict:
+    """The whole actuator's case from the reduced value and the continuum's mesh rows."""
+    vals = [m["value"] for m in rows]
+    return {
+        "name": "actuator",
+        "quantity": "angle_deg_per_kPa",
+        "description": "tip angle per kPa at small pressure (linear), whole actuator",
+        "reduced": reduced,
+        "reduced_dofs": reduced_dofs,
+        "continuum": vals[-1],
+        "error_pct": pct(reduced, vals[-1]),
+        "mesh_change_pct": pct(vals[-1], vals[-2]) if len(vals) > 1 else None,
+        "meshes": rows,
+    }
+
+
+def actuator_case(design: Design, meshes_mm=ACTUATOR_MESHES_MM, progress=None) -> dict:
+    """The whole actuator in 3-D (simulator.continuum.actuator), coarse meshes."""
+    from simulator.continuum.actuator import continuum_actuator, reduced_actuator
+
+    red = reduced_actuator(design)
+    rows = []
+    for h in meshes_mm:
+        r = continuum_actuator(design, h, progress=progress)
+        rows.append(
+            {"h_mm": h, "dofs": int(r.dofs), "value": r.angle_deg_per_kPa, "wall_s": r.wall_s}
+        )
+        _say(progress, f"actuator h = {h:g} mm: {rows[-1]}")
+    return actuator_case_of(red, 0, rows)
+
+
+def update_actuator(doc: dict, design: Design | None = None, progress=None) -> dict:
+    design = Design() if design is None else design
+    doc["cases"] = [c for c in doc["cases"] if c["name"] != "actuator"]
+    doc["cases"].append(actuator_case(design, progress=progress))
+    return derive(doc)
+
+
 TREND_NS = (6, 10)
 TREND_MESHES_MM = (2.0, 1.4)
 
@@ -392,6 +433,7 @@ def run_study(
         if ring:
             doc["ring_trend"] = ring_trend(design, progress=progress)
             doc["ring_interface"] = ring_interface_check(design, progress=progress)
+            doc["cases"].append(actuator_case(design, progress=progress))
     doc["wall_s"] = time.perf_counter() - t0
     doc["core_fingerprint"] = core_fingerprint()
     doc["machine"] = _machine()

@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from simulator import fit_intervals
+
 SIGMA_ANGLE_DEG = 1.0  # weight of an angle residual (choice: about the rig's angle scatter)
 SIGMA_FORCE_N = 0.05  # weight of a force residual (choice: about the load cell's scatter)
 FAILED_RESIDUAL = 1e3  # a pressure the model did not reach: far off, so the fit leaves it
@@ -42,6 +44,11 @@ FD_RELATIVE_STEP = 2e-3  # finite-difference step, relative to the parameter's v
 RANK_TOLERANCE = 1e-8  # a singular value below this times the largest: rank deficient
 ZERO_BAND_SIGMAS = 3.0  # a reading within 3 standard deviations of zero is zero...
 ZERO_BAND_MIN_KPA = 0.05  # ...and at least within 0.05 kPa (a step of one reading has no std)
+# the FE path is solved on this grid and interpolated to the measured pressures: the angle's
+# curvature (about 0.03 deg/kPa^2 on the prototype) bounds the interpolation error by
+# 0.03 x 2.5^2 / 8 = 0.024 deg, below the rig's angle scatter (tests/test_fit_honest.py
+# checks it against direct solves)
+PATH_GRID_KPA = 2.5
 
 # Plausible ranges (SIMULATOR_NOTES.md: T 1-2.5 mm, b and t 1-2.2 mm with b < g, g about
 # 2 mm; E within Table 1, 30A-90A). Used when --bounds does not name a parameter.
@@ -69,6 +76,14 @@ class Observations:
     # label -> standard deviation (kPa) of the pressure readings of that point's step (the
     # calibrator's noise): sets the point's zero band; absent: ZERO_BAND_MIN_KPA alone
     pressure_std_kPa: dict[str, float] = field(default_factory=dict)
+    # label -> the replicate it belongs to ("RUN cycle 2"): the cycle, not the step, is the
+    # replicate of the intervals (simulator.fit_intervals); absent: one group
+    group: dict[str, str] = field(default_factory=dict)
+    # label -> the step's setpoint (kPa): the levels of the lack-of-fit test
+    level_kPa: dict[str, float] = field(default_factory=dict)
+    # angle points not fitted, other states of the same specimen (view "first loading",
+    # "down branch"): (pressure_kPa, angle_deg, label, view); they set the discrepancy term
+    reference: list[tuple[float, float, str, str]] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.angle) + len(self.force)
@@ -85,7 +100,17 @@ def screen_pressures(obs: Observations) -> tuple[Observations, list[float], list
     """(the points the model is solved at, the measured pressure of each point kept (angles
     then forces, in their order), warnings). A reading within its zero band becomes 0 kPa;
     one below it (a truly negative pressure) is left out, with a warning naming its label."""
-    out = Observations(pressure_std_kPa=dict(obs.pressure_std_kPa))
+    out = Observations(
+        pressure_std_kPa=dict(obs.pressure_std_kPa),
+        group=dict(obs.group),
+        level_kPa=dict(obs.level_kPa),
+    )
+    for p, v, label, view in obs.reference:  # not fitted: a reading in its zero band is 0
+        p = float(p)
+        if abs(p) <= zero_band_kPa(obs.pressure_std_kPa.get(label)):
+            out.reference.append((0.0, v, label, view))
+        elif p > 0:
+            out.reference.append((p, v, label, view))
     measured: list[float] = []
     warnings: list[str] = []
     for src, dst in ((obs.angle, out.angle), (obs.force, out.force)):
@@ -115,6 +140,10 @@ class FittedParam:
     bounds: tuple[float, float]
     identifiable: bool
     why_not: str | None = None
+    # the interval's parts (simulator.fit_intervals): the cycles' spread and the bias bound
+    sampling_half: float | None = None
+    discrepancy_half: float | None = None
+    view_shifts: dict = field(default_factory=dict)  # view -> shift of the value fitting it
 
 
 @dataclass
@@ -130,6 +159,13 @@ class FitResult:
     evaluations: int
     message: str
     warnings: list[str] = field(default_factory=list)  # points left out, and why
+    replicate: str = "step"  # "cycle" (the groups) or "step" (one group only)
+    replicates: int = 0  # how many
+    no_interval: str | None = None  # why the fit claims no interval at all (cap, bound, ...)
+    lack_of_fit: dict | None = None  # simulator.fit_intervals.lack_of_fit
+    combinations: list[dict] = field(default_factory=list)  # correlated pairs
+    reference: list[dict] = field(default_factory=list)  # the views' rows, not fitted
+    status: int = 1  # scipy least_squares status (0: the cap, < 0: failed)
 
     def to_dict(self) -> dict:
         return {
@@ -141,6 +177,9 @@ class FitResult:
                     "bounds": list(v.bounds),
                     "identifiable": v.identifiable,
                     "why_not": v.why_not,
+                    "sampling_half": v.sampling_half,
+                    "discrepancy_half": v.discrepancy_half,
+                    "view_shifts": v.view_shifts,
                 }
                 for k, v in self.params.items()
             },
@@ -153,6 +192,12 @@ class FitResult:
             "evaluations": self.evaluations,
             "message": self.message,
             "warnings": self.warnings,
+            "replicate": self.replicate,
+            "replicates": self.replicates,
+            "no_interval": self.no_interval,
+            "lack_of_fit": self.lack_of_fit,
+            "combinations": self.combinations,
+            "reference": self.reference,
             "design": self.design,
         }
 
@@ -181,8 +226,13 @@ def model_response(
     try:
         d = Design.from_dict(design)
         if angle_kPa:
-            res = solve_path(d, sorted({0.0, *map(float, angle_kPa)}))
-            out["angle_deg"] = {_pkey(pt.pressure_kPa): float(pt.angle_deg) for pt in res.points}
+            want = sorted({_pkey(p) for p in angle_kPa})
+            grid = path_grid(want)
+            res = solve_path(d, grid)
+            P = np.array([pt.pressure_kPa for pt in res.points])
+            A = np.array([pt.angle_deg for pt in res.points])
+            top = P[-1] if P.size else -1.0
+            out["angle_deg"] = {p: float(np.interp(p, P, A)) for p in want if p <= top + 1e-9}
             if not res.converged:
                 out["error"] = f"path stopped at {res.last_converged_kPa:g} kPa ({res.reason})"
         if force_kPa:
@@ -191,6 +241,16 @@ def model_response(
     except Exception as exc:  # noqa: BLE001 - a trial design that fails is data for the fit
         out["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300]
     return out
+
+
+def path_grid(pressures_kPa: Sequence[float]) -> list[float]:
+    """The load steps the path is solved at: the PATH_GRID_KPA nodes from 0 up to the node
+    above the largest pressure wanted (the angle between nodes is interpolated linearly;
+    a path's cost grows with its load steps, and the calibrator's readings are all
+    different)."""
+    top = max([0.0, *map(float, pressures_kPa)])
+    n = int(math.ceil(top / PATH_GRID_KPA - 1e-9))
+    return [round(i * PATH_GRID_KPA, 6) for i in range(n + 1)]
 
 
 ResponseFn = Callable[[dict, Sequence[float], Sequence[float]], dict]
@@ -296,12 +356,6 @@ def _residuals(resp: dict, obs: Observations) -> tuple[np.ndarray, list[float | 
     return np.asarray(r, float), model
 
 
-def _t975(dof: int) -> float:
-    from scipy.stats import t
-
-    return float(t.ppf(0.975, dof))
-
-
 def fit_design(
     base,
     obs: Observations,
@@ -334,7 +388,9 @@ def fit_design(
     hi = np.array([bounds[k][1] for k in names])
     start = np.array([float((x0 or {}).get(k, getattr(base, k))) for k in names])
     start = np.clip(start, lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo))
-    angle_kPa = sorted({_pkey(p) for p, _, _ in obs.angle})
+    angle_kPa = sorted(
+        {_pkey(p) for p, _, _ in obs.angle} | {_pkey(p) for p, _, _, _ in obs.reference}
+    )
     force_kPa = sorted({_pkey(p) for p, _, _ in obs.force})
     cache: dict[tuple, dict] = {}
     say = progress or (lambda msg: None)
@@ -362,11 +418,14 @@ def fit_design(
             h = FD_RELATIVE_STEP * np.maximum(np.abs(x), 1e-3 * (hi - lo))
             return np.where(x + h <= hi, h, -h)
 
-        def jac(x):
+        def shifted(x):
             h = steps(x)
-            shifted = [x + h[j] * np.eye(len(x))[j] for j in range(len(x))]
-            r0 = fun(x) if tuple(x) not in cache else _residuals(cache[tuple(x)], obs)[0]
-            cols = [_residuals(g, obs)[0] for g in responses(shifted)]
+            return h, [x + h[j] * np.eye(len(x))[j] for j in range(len(x))]
+
+        def jac(x, rows=_residuals):
+            h, pts = shifted(x)
+            r0 = fun(x) if tuple(x) not in cache else rows(cache[tuple(x)], obs)[0]
+            cols = [rows(g, obs)[0] for g in responses(pts)]
             return np.column_stack([(c - r0) / h[j] for j, c in enumerate(cols)])
 
         sol = least_squares(
@@ -382,15 +441,43 @@ def fit_design(
         )
         x = sol.x
         J = jac(x)
+        J_ref = jac(x, _reference_residuals) if obs.reference else None
         resp = responses([x])[0]
         evaluations = ev.count
-    res = _summarise(base, obs, names, bounds, x, J, resp, evaluations, sol.message, measured)
+    stop = fit_intervals.stop_reason(
+        int(sol.status), str(sol.message), x, lo, hi, names, max_evaluations
+    )
+    res = _summarise(
+        base, obs, names, bounds, x, J, resp, evaluations, sol.message, measured, J_ref, stop
+    )
+    res.status = int(sol.status)
     res.warnings = warnings
     return res
 
 
+def _reference_residuals(resp: dict, obs: Observations) -> tuple[np.ndarray, list]:
+    """The reference views' weighted residuals (model - data), as _residuals."""
+    r, model = [], []
+    for p, v, _, _ in obs.reference:
+        m = resp["angle_deg"].get(_pkey(p))
+        model.append(m)
+        r.append(FAILED_RESIDUAL if m is None else (m - v) / SIGMA_ANGLE_DEG)
+    return np.asarray(r, float), model
+
+
 def _summarise(
-    base, obs, names, bounds, x, J, resp, evaluations, message, measured=None
+    base,
+    obs,
+    names,
+    bounds,
+    x,
+    J,
+    resp,
+    evaluations,
+    message,
+    measured=None,
+    J_ref=None,
+    stop: str | None = None,
 ) -> FitResult:
     r, model = _residuals(resp, obs)
     m, p = len(r), len(names)
@@ -398,27 +485,48 @@ def _summarise(
     sv = np.linalg.svd(J, compute_uv=False)
     rank = int(np.sum(sv > RANK_TOLERANCE * (sv[0] if sv.size and sv[0] > 0 else 1.0)))
     failed = [i for i, v in enumerate(model) if v is None]
+    labels = [lab for _, _, lab in obs.angle] + [lab for _, _, lab in obs.force]
+    groups = fit_intervals.group_rows(labels, obs.group)
     cov = None
     if rank == p and dof > 0 and not failed:
         s2 = float(r @ r) / dof
         cov = s2 * np.linalg.inv(J.T @ J)
-    t = _t975(dof) if dof > 0 else math.inf
+    per_group: dict = {}
+    per_view: dict = {}
+    ref_r, ref_model = _reference_residuals(resp, obs) if obs.reference else (np.zeros(0), [])
+    if cov is not None and len(groups) >= 2:
+        per_group = fit_intervals.replicate_estimates(x, J, r, groups)
+    if cov is not None and J_ref is not None and all(v is not None for v in ref_model):
+        per_view = fit_intervals.view_estimates(x, J_ref, ref_r, [v for *_, v in obs.reference])
+    replicate = "cycle" if per_group else "step"
     params, corr = {}, {}
     for j, k in enumerate(names):
         lo, hi = bounds[k]
         why = None
         ci = std = None
+        parts: dict = {}
         if failed:
             why = f"the model did not reach {len(failed)} measured point(s): {resp['error']}"
         elif rank < p:
             why = f"the Jacobian is rank deficient ({rank} of {p}): the data cannot tell it apart"
+        elif stop:
+            why = stop
         elif cov is not None:
             std = math.sqrt(max(cov[j, j], 0.0))
-            ci = (x[j] - t * std, x[j] + t * std)
-            if ci[1] - ci[0] > hi - lo:
+            if per_group:
+                w = np.eye(p)[j]
+                parts = fit_intervals.functional_interval(w, float(x[j]), per_group, per_view)
+                ci = parts["ci95"]
+            else:  # one replicate group: the steps (s^2 (J^T J)^-1) plus the views' shifts
+                parts = fit_intervals.functional_interval(
+                    np.eye(p)[j], float(x[j]), {}, per_view, step_cov=cov, step_dof=dof
+                )
+                ci = parts["ci95"]
+            share = fit_intervals.WIDTH_SHARE_LIMIT
+            if ci is not None and ci[1] - ci[0] > share * (hi - lo):
                 why = (
-                    f"its 95 % interval ({ci[0]:.4g} .. {ci[1]:.4g}) is wider than its bounds "
-                    f"({lo:g} .. {hi:g})"
+                    f"its 95 % interval ({ci[0]:.4g} .. {ci[1]:.4g}) is wider than "
+                    f"{100 * share:.0f} % of its bounds ({lo:g} .. {hi:g})"
                 )
         params[k] = FittedParam(
             value=float(x[j]),
@@ -427,7 +535,11 @@ def _summarise(
             bounds=(lo, hi),
             identifiable=why is None,
             why_not=why,
+            sampling_half=parts.get("sampling_half"),
+            discrepancy_half=parts.get("discrepancy_half"),
+            view_shifts=parts.get("view_shifts", {}),
         )
+    combos = []
     if cov is not None:
         sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
         c = cov / np.outer(sd, sd)
@@ -435,6 +547,18 @@ def _summarise(
             a: {b: round(float(c[i, j]), 4) for j, b in enumerate(names)}
             for i, a in enumerate(names)
         }
+        combos = fit_intervals.combinations(names, x, cov, per_group, per_view, dof)
+        for cb in combos:  # never both "identifiable": one combination is, one direction not
+            a, b = cb["params"]
+            for k, other in ((a, b), (b, a)):
+                fp = params[k]
+                if fp.identifiable:
+                    fp.identifiable, fp.ci95 = False, None
+                    fp.why_not = (
+                        f"cannot be told apart from {other} (correlation {cb['correlation']:+.3f}"
+                        f", limit {fit_intervals.CORRELATION_LIMIT}): only "
+                        f"{cb['identified']['combination']} is identified"
+                    )
     rows = []
     points = [("angle_deg", pt) for pt in obs.angle] + [("force_N", pt) for pt in obs.force]
     measured = measured or [pt[0] for _, pt in points]
@@ -448,8 +572,22 @@ def _summarise(
                 "measured": v,
                 "model": mv,
                 "residual": None if mv is None else mv - v,
+                "group": obs.group.get(label),
+                "level_kPa": obs.level_kPa.get(label),
             }
         )
+    ref_rows = [
+        {
+            "quantity": "angle_deg",
+            "view": view,
+            "label": label,
+            "pressure_kPa": pkpa,
+            "measured": v,
+            "model": mv,
+            "residual": None if mv is None else mv - v,
+        }
+        for (pkpa, v, label, view), mv in zip(obs.reference, ref_model)
+    ]
 
     def rms(key):
         v = [
@@ -471,6 +609,12 @@ def _summarise(
         jacobian_rank=rank,
         evaluations=evaluations,
         message=str(message),
+        replicate=replicate,
+        replicates=len(per_group) if per_group else m,
+        no_interval=stop,
+        lack_of_fit=fit_intervals.lack_of_fit(rows, p, ref_rows) if not failed else None,
+        combinations=combos,
+        reference=ref_rows,
     )
 
 

@@ -18,6 +18,7 @@ BENCHMARKS = {
     "sim": ("simulator.bench", "simulator: one design's path and the Figure 6 sweep"),
     "vision": ("vision.bench", "vision: frames per second and accuracy per method"),
     "soak": ("rig.soak", "the demo's ramp run K times beside N CPU-bound processes"),
+    "fit-coverage": ("rig.fit_coverage", "do the fit's 95 % intervals contain the truth?"),
 }
 
 

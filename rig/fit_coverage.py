@@ -35,7 +35,7 @@ DT_S = 0.05  # the simulated rig's time step
 ANGLE_NOISE_DEG = 0.1  # vision's scatter on a settled frame (a choice)
 CALIBRATOR_NOISE_KPA = 0.03  # one calibrator reading (VirtualRig's calibrator_noise_kPa)
 WINDOW_READINGS = 6  # readings in the settle window (0.3 s at 20 Hz)
-PATH_STEP_KPA = 2.5  # the specimen's elastic path is solved at these nodes up to 35 kPa
+PATH_STEP_KPA = 2.5  # the specimen's elastic path is solved at these nodes to 1.4 x the peak
 
 
 def add_arguments(p) -> None:
@@ -105,7 +105,9 @@ def one_specimen(task: dict) -> dict:
     drawn = draw_specimen(nominal, task["seed"])
     changes = {k: v for k, v in drawn.changes.items() if task["all_fields"] or k in names}
     specimen = nominal.replace(**changes)
-    nodes = [i * PATH_STEP_KPA for i in range(int(35 / PATH_STEP_KPA) + 1)]
+    # the rubber's effective pressure runs up to about 1.25 x the peak (Mullins, creep)
+    top = 1.4 * task["peak_kPa"]
+    nodes = [i * PATH_STEP_KPA for i in range(int(math.ceil(top / PATH_STEP_KPA)) + 1)]
     path = solve_path(specimen, nodes)
     P = np.array([pt.pressure_kPa for pt in path.points])
     A = np.array([pt.angle_deg for pt in path.points])
@@ -116,6 +118,9 @@ def one_specimen(task: dict) -> dict:
     pre = Plan.defaults("precondition")
     ramp = Plan.defaults("ramp")
     ramp.cycles = task["cycles"]
+    if task["peak_kPa"] != ramp.peak_kPa:  # a shorter study (tests): 5 steps to the peak
+        for plan in (pre, ramp):
+            plan.peak_kPa, plan.step_kPa = task["peak_kPa"], task["peak_kPa"] / 5
     rows = virtual_ramp_steps(angle_at, [("precondition", pre), ("test", ramp)], task["seed"])
     with tempfile.TemporaryDirectory() as tmp:
         with RunWriter(tmp, "ramp", design=nominal.to_dict()) as w:
@@ -158,6 +163,7 @@ def coverage_study(
     all_fields: bool = False,
     coarse: bool = False,
     max_evaluations: int = 12,
+    peak_kPa: float = 25.0,
     progress=None,
 ) -> dict:
     """The study (module docstring); returns the numbers `bench fit-coverage` prints."""
@@ -173,6 +179,7 @@ def coverage_study(
             "cycles": cycles,
             "all_fields": all_fields,
             "max_eval": max_evaluations,
+            "peak_kPa": peak_kPa,
         }
         for i in range(n)
     ]

@@ -45,9 +45,9 @@ RANK_TOLERANCE = 1e-8  # a singular value below this times the largest: rank def
 ZERO_BAND_SIGMAS = 3.0  # a reading within 3 standard deviations of zero is zero...
 ZERO_BAND_MIN_KPA = 0.05  # ...and at least within 0.05 kPa (a step of one reading has no std)
 # the FE path is solved on this grid and interpolated to the measured pressures: the angle's
-# curvature (about 0.03 deg/kPa^2 on the prototype) bounds the interpolation error by
-# 0.03 x 2.5^2 / 8 = 0.024 deg, below the rig's angle scatter (tests/test_fit_honest.py
-# checks it against direct solves)
+# curvature a'' bounds the interpolation error by a'' h^2 / 8: about 0.03 deg/kPa^2 on the
+# prototype gives 0.024 deg, 0.054 on the coarse 8 x 4 actuator 0.042 deg, below the rig's
+# angle scatter (tests/test_fit_honest.py checks the bound against direct solves)
 PATH_GRID_KPA = 2.5
 
 # Plausible ranges (SIMULATOR_NOTES.md: T 1-2.5 mm, b and t 1-2.2 mm with b < g, g about
@@ -552,13 +552,13 @@ def _summarise(
             a, b = cb["params"]
             for k, other in ((a, b), (b, a)):
                 fp = params[k]
-                if fp.identifiable:
-                    fp.identifiable, fp.ci95 = False, None
-                    fp.why_not = (
-                        f"cannot be told apart from {other} (correlation {cb['correlation']:+.3f}"
-                        f", limit {fit_intervals.CORRELATION_LIMIT}): only "
-                        f"{cb['identified']['combination']} is identified"
-                    )
+                why = (
+                    f"cannot be told apart from {other} (correlation {cb['correlation']:+.3f}"
+                    f", limit {fit_intervals.CORRELATION_LIMIT}): only "
+                    f"{cb['identified']['combination']} is identified"
+                )
+                fp.identifiable, fp.ci95 = False, None
+                fp.why_not = why if fp.why_not is None else f"{fp.why_not}; {why}"
     rows = []
     points = [("angle_deg", pt) for pt in obs.angle] + [("force_N", pt) for pt in obs.force]
     measured = measured or [pt[0] for _, pt in points]

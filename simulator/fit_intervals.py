@@ -165,14 +165,17 @@ def combinations(names, x, cov, per_group, per_view, dof: int = 0) -> list[dict]
                 v_not = v_not / v_not[0]
             w = np.zeros(len(names))
             w[i], w[j] = v_id
-            lnx = np.log(np.asarray(x, float))
+            xa = np.asarray(x, float)
+            lnx = np.log(xa)
             lnval = float(w @ lnx)
             iv = functional_interval(
                 w,
                 lnval,
                 per_group,
                 per_view,
-                transform=lambda th: np.log(np.maximum(th, 1e-300)),
+                # ln theta to first order about x (the delta method, as covL): a cycle's
+                # estimate can wander far along the unidentified direction
+                transform=lambda th, lnx=lnx, xa=xa: lnx + (th - xa) / xa,
                 step_cov=covL,
                 step_dof=dof,
             )

@@ -29,7 +29,35 @@ def register(subparsers) -> None:
         "interval, the residuals per step and the correlations, and says when a parameter "
         "is not identifiable from the data.",
     )
-    p.add_argument("runs", nargs="+", metavar="RUN", help="run folder(s): ramp and/or block runs")
+    p.add_argument("runs", nargs="*", metavar="RUN", help="run folder(s): ramp and/or block runs")
+    p.add_argument(
+        "--per-specimen",
+        action="store_true",
+        help="fit each specimen's runs on their own (the runs' specimen ids) and give the "
+        "population's mean and s.d. against the manufacturing tolerance band",
+    )
+    p.add_argument(
+        "--specimen",
+        action="append",
+        default=[],
+        metavar="ID",
+        help="with --per-specimen: the catalogue's complete ramp/block runs of this specimen "
+        "(repeatable)",
+    )
+    p.add_argument(
+        "--campaign",
+        metavar="NAME",
+        help="with --per-specimen: the complete ramp/block runs of this campaign",
+    )
+    p.add_argument(
+        "--all-cycles",
+        action="store_true",
+        help="fit every cycle (default: the conditioned ones; a run without precondition "
+        "steps leaves its first cycle out)",
+    )
+    from rig.catalogue import add_data_argument
+
+    add_data_argument(p)
     p.add_argument(
         "--params",
         default="b_mm",
@@ -240,8 +268,14 @@ def run(args) -> int:
     for d in args.runs:
         if not Path(d).is_dir():
             raise BadInput(f"{d}: no such run folder")
+    if (args.specimen or args.campaign) and not args.per_specimen:
+        raise BadInput("--specimen and --campaign go with --per-specimen")
+    if args.per_specimen:
+        return run_per_specimen(args, names, bounds)
+    if not args.runs:
+        raise BadInput("give the run folder(s) to fit (or --per-specimen --specimen ID)")
     obs, run_design, notes = observations_from_runs(
-        args.runs, getattr(args, "include_precondition", False)
+        args.runs, getattr(args, "include_precondition", False), args.all_cycles
     )
     try:
         if args.design:
@@ -300,13 +334,104 @@ def run(args) -> int:
     return 0
 
 
+def run_per_specimen(args, names, bounds) -> int:
+    """`--per-specimen`: each specimen's fit and the population (rig.fit_population)."""
+    from rig.catalogue import data_dir_from
+    from rig.errors import BadInput
+    from rig.fit_population import fit_per_specimen, runs_by_specimen, runs_from_catalogue
+    from simulator import Design, DesignError
+
+    dirs = [Path(d) for d in args.runs]
+    if args.specimen or args.campaign:
+        specimens = [s.strip() for item in args.specimen for s in item.split(",") if s.strip()]
+        dirs += runs_from_catalogue(data_dir_from(args.data), specimens, args.campaign)
+    if not dirs:
+        raise BadInput("--per-specimen: give run folders, --specimen ID or --campaign NAME")
+    if args.include_precondition:
+        raise BadInput("--per-specimen fits conditioned cycles; leave out --include-precondition")
+    if args.out:
+        raise BadInput("--out writes one fitted design; not with --per-specimen")
+    try:
+        base = Design.from_toml(args.design) if args.design else None
+    except DesignError as exc:
+        raise BadInput(str(exc)) from None
+    groups = runs_by_specimen(dict.fromkeys(dirs))
+    doc = fit_per_specimen(
+        groups,
+        names,
+        bounds,
+        base=base,
+        workers=args.workers or 1,
+        dask=args.dask,
+        fixture=args.fixture,
+        all_cycles=args.all_cycles,
+        progress=lambda m: print(f"softbend fit: {m}", file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print_population(doc, names)
+    return 0
+
+
+def print_population(doc: dict, names) -> None:
+    print(f"{'specimen':>16} {'parameter':>10} {'value':>10} {'95 % interval':>24}")
+    for sid, d in doc["specimens"].items():
+        for k in names:
+            v = d["params"][k]
+            ci = f"{v['ci95'][0]:.5g} .. {v['ci95'][1]:.5g}" if v["ci95"] else "no interval"
+            print(f"{sid:>16} {k:>10} {v['value']:10.5g} {ci:>24}")
+            if v["why_not"]:
+                print(f"{'':>16} {'':>10} {v['why_not']}")
+    for k, pop in doc["population"].items():
+        band = pop.get("band")
+        head = f"population {k}: {pop['n']} specimen(s)"
+        if "sd" in pop:
+            head += (
+                f", mean {pop['mean']:.5g} (95 % {pop['mean_ci95'][0]:.5g} .. "
+                f"{pop['mean_ci95'][1]:.5g}), s.d. {pop['sd']:.3g} (95 % {pop['sd_ci95'][0]:.3g}"
+                f" .. {pop['sd_ci95'][1]:.3g})"
+            )
+        if band:
+            head += f"; drawing {pop['nominal']:.4g}, band {band[0]:.4g} .. {band[1]:.4g}"
+        print(head)
+        print(f"  {pop['verdict']}")
+        if pop.get("outside_band"):
+            print(f"  outside the band: {', '.join(pop['outside_band'])}")
+        if pop.get("left_out"):
+            print(f"  {pop['left_out']}")
+
+
 def print_human(res) -> None:
     print(f"{'parameter':>10} {'value':>10} {'95 % interval':>24}  bounds")
     for k, v in res.params.items():
         ci = f"{v.ci95[0]:.5g} .. {v.ci95[1]:.5g}" if v.ci95 else "not identifiable"
         print(f"{k:>10} {v.value:10.5g} {ci:>24}  {v.bounds[0]:g}..{v.bounds[1]:g}")
         if v.why_not:
-            print(f"{'':>10} not identifiable: {v.why_not}")
+            print(f"{'':>10} no interval: {v.why_not}")
+        elif v.sampling_half is not None:
+            shifts = ", ".join(f"{w} {s:+.4g}" for w, s in v.view_shifts.items())
+            print(
+                f"{'':>10} half-width {v.sampling_half:.3g} from the {res.replicates} "
+                f"{res.replicate}s + {v.discrepancy_half or 0:.3g} discrepancy"
+                + (f" (fitting instead: {shifts})" if shifts else "")
+            )
+    if res.no_interval:
+        print(f"no interval: {res.no_interval}")
+    for cb in res.combinations:
+        idf, nid = cb["identified"], cb["not_identified"]
+        ci = f"{idf['ci95'][0]:.5g} .. {idf['ci95'][1]:.5g}" if idf["ci95"] else "no interval"
+        print(
+            f"identified: {idf['combination']} = {idf['value']:.5g} (95 % {ci}); not "
+            f"identified: the direction {nid['direction']} ({nid['std_ratio']:.3g} x less "
+            f"constrained; correlation {cb['correlation']:+.3f})"
+        )
+    lof = res.lack_of_fit
+    if lof:
+        print(
+            f"lack of fit: {'systematic' if lof['systematic'] else 'not systematic'} "
+            f"({lof['test']}: {lof['statistic']:.3g}, p {lof['p']:.2g}); {lof['pattern']}"
+        )
     if len(res.correlations) > 1:
         names = list(res.correlations)
         print(

@@ -92,7 +92,7 @@ def virtual_ramp_steps(angle_at, plans, seed: int = 0) -> list[dict]:
 
 def one_specimen(task: dict) -> dict:
     """Draw, test and fit one virtual specimen (runs in a worker: plain data in and out)."""
-    from rig.commands.fit import observations_from_runs
+    from rig.fit_runs import observations_from_runs
     from rig.plans import Plan
     from rig.runs import RunWriter
     from rig.specimen import draw_specimen
@@ -239,6 +239,15 @@ def coverage_study(
             "median_width_pct": float(np.median(widths)) if widths else None,
             "coverage_ci95": list(_wilson(sum(v["covers"] for v in rows), len(rows))),
         }
+        # what fitting the first loading instead gives (the view the discrepancy term uses)
+        first = [
+            100 * (v["value"] + v["view_shifts"]["first loading"] - v["truth"]) / v["truth"]
+            for v in rows
+            if "first loading" in (v.get("view_shifts") or {})
+        ]
+        if first:
+            summary[k]["first_loading_mean_abs_error_pct"] = float(np.mean(np.abs(first)))
+            summary[k]["first_loading_max_abs_error_pct"] = float(np.max(np.abs(first)))
     summary["systematic_lack_of_fit"] = sum(
         bool(r["lack_of_fit"] and r["lack_of_fit"]["systematic"]) for r in results
     )

@@ -138,7 +138,7 @@ def fit_per_specimen(
     response=None,
 ) -> dict:
     """Fit each specimen's runs on their own; the population of the values (module doc)."""
-    from rig.commands.fit import observations_from_runs
+    from rig.fit_runs import observations_from_runs
     from simulator import Design
     from simulator.fit import FitError, fit_design
 

@@ -7,15 +7,23 @@
 
 The residuals are the model minus the measurement, angles in deg divided by SIGMA_ANGLE_DEG
 and forces in N divided by SIGMA_FORCE_N (a choice: the relative weight of the two kinds of
-data; the overall scale is estimated from the residuals). scipy.optimize.least_squares
-(trust region reflective, inside the bounds) minimises their sum of squares. Its Jacobian
-is by forward finite differences, one model solve per parameter, all solved at once: in
-worker processes set up as the sweep's (spawned, one BLAS thread each), or on a Dask
-cluster. At the solution, with J the Jacobian of the weighted residuals, m data and p
-parameters, s^2 = sum r^2 / (m - p), cov = s^2 (J^T J)^-1 and the 95 % interval is
-value +- t(0.975, m - p) sqrt(cov_ii). A parameter is "not identifiable" when J is rank
-deficient (the data cannot tell it from the others), or its interval is wider than its
-bounds (the data barely constrain it); then no interval is claimed for it.
+data). scipy.optimize.least_squares (trust region reflective, inside the bounds) minimises
+their sum of squares. Its Jacobian is by forward finite differences, one model solve per
+parameter, all solved at once: in worker processes set up as the sweep's (spawned, one BLAS
+thread each), or on a Dask cluster. The model (simulator.fit_model) solves the FE path on a
+PATH_GRID_KPA grid and interpolates to the measured pressures.
+
+The intervals (simulator.fit_intervals): the cycle is the replicate (Observations.group),
+not the step, and a discrepancy term (the shift that fitting the first loading or the down
+branch instead would make) bounds the bias of an elastic model on a rubber specimen; with
+one group only the steps are the replicates (s^2 (J^T J)^-1, Student's t) and
+result.replicate says "step". No interval where the least squares failed, stopped at
+max_evaluations or ended on a bound (result.no_interval says which), where J is rank
+deficient, where an interval is wider than WIDTH_SHARE_LIMIT of the bounds, or for a pair
+correlated beyond CORRELATION_LIMIT: that pair is result.combinations, one identified
+combination (b_mm * E_MPa^a, with its interval) and one direction that is not.
+result.lack_of_fit: is the residual pattern systematic (the lack-of-fit F test with the
+cycles' repeats as pure error), the statistic, and one line naming the pattern.
 
 Measured pressures near zero: a calibrator at rest reads noise around zero (-0.005 kPa is
 an ordinary rest reading). A reading with |p| <= zero_band_kPa(std) = max(ZERO_BAND_SIGMAS
@@ -37,6 +45,17 @@ import numpy as np
 
 from simulator import fit_intervals
 
+# the model and the evaluator live in simulator.fit_model; re-exported (this module's API)
+from simulator.fit_model import (  # noqa: F401
+    PATH_GRID_KPA,
+    Evaluator,
+    FitError,
+    ResponseFn,
+    _pkey,
+    model_response,
+    path_grid,
+)
+
 SIGMA_ANGLE_DEG = 1.0  # weight of an angle residual (choice: about the rig's angle scatter)
 SIGMA_FORCE_N = 0.05  # weight of a force residual (choice: about the load cell's scatter)
 FAILED_RESIDUAL = 1e3  # a pressure the model did not reach: far off, so the fit leaves it
@@ -44,11 +63,6 @@ FD_RELATIVE_STEP = 2e-3  # finite-difference step, relative to the parameter's v
 RANK_TOLERANCE = 1e-8  # a singular value below this times the largest: rank deficient
 ZERO_BAND_SIGMAS = 3.0  # a reading within 3 standard deviations of zero is zero...
 ZERO_BAND_MIN_KPA = 0.05  # ...and at least within 0.05 kPa (a step of one reading has no std)
-# the FE path is solved on this grid and interpolated to the measured pressures: the angle's
-# curvature a'' bounds the interpolation error by a'' h^2 / 8: about 0.03 deg/kPa^2 on the
-# prototype gives 0.024 deg, 0.054 on the coarse 8 x 4 actuator 0.042 deg, below the rig's
-# angle scatter (tests/test_fit_honest.py checks the bound against direct solves)
-PATH_GRID_KPA = 2.5
 
 # Plausible ranges (SIMULATOR_NOTES.md: T 1-2.5 mm, b and t 1-2.2 mm with b < g, g about
 # 2 mm; E within Table 1, 30A-90A). Used when --bounds does not name a parameter.
@@ -61,10 +75,6 @@ DEFAULT_BOUNDS = {
     "mu_MPa": (0.02, 0.1),
 }
 FITTABLE = tuple(DEFAULT_BOUNDS)
-
-
-class FitError(ValueError):
-    """A fit that cannot be set up (bad parameter, bounds, no data); one line."""
 
 
 @dataclass
@@ -200,105 +210,6 @@ class FitResult:
             "reference": self.reference,
             "design": self.design,
         }
-
-
-# --------------------------------------------------------------------------- the model
-
-
-def _pkey(p: float) -> float:
-    return round(float(p), 6)
-
-
-def model_response(
-    design: dict,
-    angle_kPa: Sequence[float],
-    force_kPa: Sequence[float],
-    fixture: str = "pinned",
-) -> dict:
-    """The model's angle (solve_path) and blocking force (held by `fixture`, one of
-    simulator.FIXTURES) at the given pressures.
-
-    Returns {"angle_deg": {p: deg}, "force_N": {p: N}, "error": None or why}; a pressure
-    the model did not reach is absent. Runs in a worker: plain data in and out."""
-    from simulator import Design, blocking_force, solve_path
-
-    out: dict = {"angle_deg": {}, "force_N": {}, "error": None}
-    try:
-        d = Design.from_dict(design)
-        if angle_kPa:
-            want = sorted({_pkey(p) for p in angle_kPa})
-            grid = path_grid(want)
-            res = solve_path(d, grid)
-            P = np.array([pt.pressure_kPa for pt in res.points])
-            A = np.array([pt.angle_deg for pt in res.points])
-            top = P[-1] if P.size else -1.0
-            out["angle_deg"] = {p: float(np.interp(p, P, A)) for p in want if p <= top + 1e-9}
-            if not res.converged:
-                out["error"] = f"path stopped at {res.last_converged_kPa:g} kPa ({res.reason})"
-        if force_kPa:
-            rows = blocking_force(d, sorted({0.0, *map(float, force_kPa)}), fixture=fixture)
-            out["force_N"] = {_pkey(p): float(f) for p, f in rows}
-    except Exception as exc:  # noqa: BLE001 - a trial design that fails is data for the fit
-        out["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300]
-    return out
-
-
-def path_grid(pressures_kPa: Sequence[float]) -> list[float]:
-    """The load steps the path is solved at: the PATH_GRID_KPA nodes from 0 up to the node
-    above the largest pressure wanted (the angle between nodes is interpolated linearly;
-    a path's cost grows with its load steps, and the calibrator's readings are all
-    different)."""
-    top = max([0.0, *map(float, pressures_kPa)])
-    n = int(math.ceil(top / PATH_GRID_KPA - 1e-9))
-    return [round(i * PATH_GRID_KPA, 6) for i in range(n + 1)]
-
-
-ResponseFn = Callable[[dict, Sequence[float], Sequence[float]], dict]
-
-
-class Evaluator:
-    """Solves several designs at once: in this process (workers=1), in spawned worker
-    processes with one BLAS thread each (as the sweep's), or on a Dask scheduler."""
-
-    def __init__(self, response: ResponseFn, workers: int = 1, dask=None):
-        self.response, self.workers, self.dask = response, max(1, int(workers)), dask
-        self._pool = self._client = None
-        self.count = 0
-
-    def __enter__(self) -> Evaluator:
-        if self.dask is not None:
-            try:
-                from distributed import Client
-            except ImportError as exc:
-                raise FitError(
-                    "--dask needs dask.distributed: pip install 'softbend[dask]'"
-                ) from exc
-            own = isinstance(self.dask, str)
-            self._client = Client(self.dask, timeout="10s") if own else self.dask
-            self._own_client = own
-        elif self.workers > 1:
-            from simulator.sweep import worker_pool
-
-            self._pool = worker_pool(self.workers)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-        if self._client is not None and self._own_client:
-            self._client.close()
-
-    def map(self, designs: list[dict], angle_kPa, force_kPa) -> list[dict]:
-        self.count += len(designs)
-        n = len(designs)
-        if self._client is not None:
-            futs = self._client.map(
-                self.response, designs, [angle_kPa] * n, [force_kPa] * n, pure=False
-            )
-            return self._client.gather(futs)
-        if self._pool is not None and n > 1:
-            return list(self._pool.map(self.response, designs, [angle_kPa] * n, [force_kPa] * n))
-        return [self.response(d, angle_kPa, force_kPa) for d in designs]
 
 
 # --------------------------------------------------------------------------- the fit
@@ -444,9 +355,7 @@ def fit_design(
         J_ref = jac(x, _reference_residuals) if obs.reference else None
         resp = responses([x])[0]
         evaluations = ev.count
-    stop = fit_intervals.stop_reason(
-        int(sol.status), str(sol.message), x, lo, hi, names, max_evaluations
-    )
+    stop = fit_intervals.stop_reason(int(sol.status), str(sol.message), max_evaluations)
     res = _summarise(
         base, obs, names, bounds, x, J, resp, evaluations, sol.message, measured, J_ref, stop
     )
@@ -511,6 +420,8 @@ def _summarise(
             why = f"the Jacobian is rank deficient ({rank} of {p}): the data cannot tell it apart"
         elif stop:
             why = stop
+        elif fit_intervals.on_bound(float(x[j]), lo, hi):
+            why = fit_intervals.on_bound(float(x[j]), lo, hi)
         elif cov is not None:
             std = math.sqrt(max(cov[j, j], 0.0))
             if per_group:

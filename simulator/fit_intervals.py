@@ -10,11 +10,16 @@ stays. Here the **cycle** is the replicate and a **discrepancy term** bounds the
   J_g^T r_g (r = model - data; J_g, r_g: that cycle's rows). Their spread over G cycles gives
   t(0.975, G - 1) sd(theta_g) / sqrt(G).
 - discrepancy part: the model is elastic; a rubber specimen is not. Its other states in the
-  same runs (`Observations.reference`: the first loading before the cycles were
-  conditioned, the unloading branch) are what an elastic model could equally be fitted to;
-  the largest shift of the parameter that fitting one of them instead would make (one
-  Gauss-Newton step each) is added to the half-width: a bias bound added to a random
-  error, the conservative combination.
+  same runs (`Observations.reference`) are what an elastic model could equally be fitted
+  to, and each shift of the parameter that fitting one of them instead would make (one
+  Gauss-Newton step each) measures one effect the model lacks: the first loading against
+  the conditioned cycles, the Mullins and cyclic softening; the unloading branch against
+  the loading, the loop (creep lag, play), which both loadings also carry. The bias of
+  the conditioned loading against the elastic state is at most the softening plus the
+  whole loop, so the sum of the shifts' sizes is added to the half-width: a bias bound
+  added to a random error, the conservative combination. (A first version took the
+  largest shift instead; on the fit-coverage bench it missed every specimen, because the
+  first loading is crept too: simulator/README.md has both numbers.)
 - With one group only, the steps are the replicates (the old s^2 (J^T J)^-1) and the
   result says so (`replicate`: "step").
 
@@ -41,6 +46,7 @@ CORRELATION_LIMIT = 0.99
 WIDTH_SHARE_LIMIT = 0.5  # a 95 % interval wider than this share of its bounds: unidentified
 ON_BOUND_SHARE = 1e-3  # within this share of the bounds' width of a bound: "on the bound"
 LACK_OF_FIT_P = 0.01  # lack-of-fit test p below this: systematic residuals (a choice)
+MIN_VIEW_POINTS = 3  # a reference view of fewer points sets no discrepancy (a stray step)
 LEVEL_KPA = 0.5  # points without a setpoint are binned to this pressure grid for the test
 
 
@@ -72,7 +78,7 @@ def view_estimates(x, J_ref, r_ref, views: list[str]) -> dict[str, np.ndarray]:
     out = {}
     for v in sorted(set(views)):
         idx = [i for i, w in enumerate(views) if w == v]
-        if len(idx) >= J_ref.shape[1]:
+        if len(idx) >= max(MIN_VIEW_POINTS, J_ref.shape[1] + 1):
             out[v] = x + _gn_shift(J_ref[idx], r_ref[idx])
     return out
 
@@ -99,7 +105,7 @@ def functional_interval(
     else:
         sampling = math.nan
     shifts = {v: float(w @ f(th)) - value for v, th in per_view.items()}
-    disc = max((abs(s) for s in shifts.values()), default=0.0)
+    disc = sum(abs(s) for s in shifts.values())  # each view bounds a different bias
     half = sampling + disc
     return {
         "value": value,
@@ -111,7 +117,7 @@ def functional_interval(
     }
 
 
-def stop_reason(sol_status: int, message: str, x, lo, hi, names, max_evaluations) -> str | None:
+def stop_reason(sol_status: int, message: str, max_evaluations: int) -> str | None:
     """Why no interval can be claimed for the whole fit, or None."""
     if sol_status == 0:
         return (
@@ -120,20 +126,22 @@ def stop_reason(sol_status: int, message: str, x, lo, hi, names, max_evaluations
         )
     if sol_status < 0:
         return f"the least squares failed: {message}"
-    on = []
-    for k, v, a, b in zip(names, x, lo, hi):
-        tol = ON_BOUND_SHARE * (b - a)
-        if v - a <= tol:
-            on.append(f"{k} = {v:.4g} on its lower bound {a:g}")
-        elif b - v <= tol:
-            on.append(f"{k} = {v:.4g} on its upper bound {b:g}")
-    if on:
-        return (
-            "the fit ended on a bound ("
-            + "; ".join(on)
-            + "): the data want a value outside the bounds or the model cannot reach them"
-        )
     return None
+
+
+def on_bound(value: float, lo: float, hi: float) -> str | None:
+    """Why a parameter's value gets no interval: it sits on a bound (or None)."""
+    tol = ON_BOUND_SHARE * (hi - lo)
+    if value - lo <= tol:
+        side, b = "lower", lo
+    elif hi - value <= tol:
+        side, b = "upper", hi
+    else:
+        return None
+    return (
+        f"the fit ended on its {side} bound ({value:.4g}, bound {b:g}): the data want a value "
+        "beyond it or the model cannot reach them; widen --bounds"
+    )
 
 
 def _power_law(names, i, j, v) -> tuple[str, float]:

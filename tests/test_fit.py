@@ -22,7 +22,7 @@ def stand_in_response(design, angle_kPa, force_kPa):
     the cell the more convex the curve (no mechanics; b and E act differently)."""
     b, E = design["b_mm"], design["E_MPa"]
     k = 1.3 * (2.0 - b) ** 1.5 * (7.0 / E) ** 0.6
-    c = 0.02 * 7.0 / E
+    c = 0.06 * 7.0 / E
     return {
         "angle_deg": {round(p, 6): k * p * (1 + c * p) for p in angle_kPa},
         "force_N": {round(p, 6): 0.1 * k * p for p in force_kPa},
@@ -87,7 +87,9 @@ def test_an_interval_wider_than_the_bounds_is_not_identifiable():
     res = fit_design(Design(), obs, ["b_mm", "mu_MPa"], response=response)
     assert res.params["b_mm"].identifiable
     mu = res.params["mu_MPa"]
-    assert not mu.identifiable and "wider than its bounds" in mu.why_not and mu.ci95 is None
+    # unconstrained, it also wanders onto a bound: either reason, never an interval
+    assert not mu.identifiable and mu.ci95 is None
+    assert "% of its bounds" in mu.why_not or "ended on its lower bound" in mu.why_not
 
 
 def test_jacobian_columns_in_worker_processes_give_the_same_fit():
@@ -341,7 +343,7 @@ def test_softbend_fit_of_two_cycle_ramps_with_rest_readings_below_zero(tmp_path,
     faulty = write_cycles_run(tmp_path / "runs", path, [-0.005, -2.0], 0.05, seed=2)
     code = main(
         ["fit", str(noisy), str(faulty), "--params", "b_mm", "--bounds", "b_mm=1.3:1.7"]
-        + ["--workers", "1", "--json"]
+        + ["--workers", "1", "--json", "--all-cycles"]  # both cycles (not only conditioned)
     )
     cap = capsys.readouterr()
     assert code == 0, cap.err

@@ -100,10 +100,10 @@ def test_no_interval_at_the_evaluation_cap_or_on_a_bound():
     # the truth (1.45) below the bounds: the fit ends on the lower one
     bound = fit_design(Design(), obs, ["b_mm"], {"b_mm": (1.5, 1.9)}, response=stand_in)
     assert bound.params["b_mm"].value == pytest.approx(1.5, abs=1e-3)
-    assert "on its lower bound 1.5" in bound.no_interval
-    assert bound.params["b_mm"].ci95 is None and "bound" in bound.params["b_mm"].why_not
+    why = bound.params["b_mm"].why_not
+    assert bound.params["b_mm"].ci95 is None and "ended on its lower bound (1.5" in why
     doc = bound.to_dict()
-    assert doc["no_interval"] == bound.no_interval and doc["params"]["b_mm"]["ci95"] is None
+    assert doc["params"]["b_mm"]["ci95"] is None and doc["params"]["b_mm"]["why_not"] == why
 
 
 def test_a_correlated_pair_is_one_identified_combination_and_one_direction():

@@ -349,7 +349,16 @@ def test_softbend_fit_of_two_cycle_ramps_with_rest_readings_below_zero(tmp_path,
     assert code == 0, cap.err
     doc = json.loads(cap.out)
     b = doc["params"]["b_mm"]
-    assert b["ci95"][0] < TRUE_B < b["ci95"][1], b
+    assert abs(b["value"] - TRUE_B) < 0.03, b
+    # the unloading steps (3 deg above the loading) are not fitted but are the down-branch
+    # view of the discrepancy term: on this coarse actuator, whose angle barely depends on
+    # b, a 3 deg loop leaves b barely constrained; an interval, where given, covers
+    assert (
+        b["ci95"] is None
+        and "of its bounds" in b["why_not"]
+        or (b["ci95"][0] < TRUE_B < b["ci95"][1])
+    ), b
+    assert "down branch above the conditioned loading" in doc["lack_of_fit"]["pattern"]
     assert doc["rms_deg"] < 0.2
     bad = f"{faulty.name} step 9"  # cycle 1 (5 up, 4 down a cycle): its rest step
     assert len(doc["warnings"]) == 1 and doc["warnings"][0].startswith(f"{bad}: ")

@@ -238,7 +238,7 @@ def meta(sid):
     return {"meta": {"specimen_id": sid}}
 
 
-def test_fit_per_specimen_across_runs_of_three_specimens(tmp_path):
+def test_fit_per_specimen_across_runs_of_three_specimens(tmp_path, capsys):
     from rig.fit_population import fit_per_specimen, runs_by_specimen
     from rig.runs import RunWriter
 
@@ -275,6 +275,25 @@ def test_fit_per_specimen_across_runs_of_three_specimens(tmp_path):
         np.std(vals, ddof=1)
     )
     assert pop["band"] == pytest.approx([1.47, 1.67]) and pop["outside_band"] == []
+    from rig.commands.fit import print_population
+
+    print_population(doc, ["b_mm"])
+    out = capsys.readouterr().out
+    assert "population b_mm: 3 specimen(s), mean" in out and "band 1.47 .. 1.67" in out
+    # the same runs found through the catalogue, by specimen and by campaign
+    from rig.catalogue import Catalogue
+    from rig.fit_population import runs_from_catalogue
+
+    cat = Catalogue(tmp_path)
+    for sid in truth:
+        cat.add_specimen(sid, hardness="70A", n=8)
+    for d in dirs:
+        cat.index_run(d)
+    assert runs_from_catalogue(tmp_path, ["S2"]) == [dirs[1]]
+    from rig.errors import BadInput
+
+    with pytest.raises(BadInput, match="campaign 'nope' has no run"):
+        runs_from_catalogue(tmp_path, [], "nope")
 
 
 def test_softbend_fit_per_specimen_bad_input_is_one_line(tmp_path, capsys):

@@ -1,14 +1,15 @@
 """`softbend fit RUN...`: fit the simulator's uncertain Design fields to measured runs.
 
-From each run folder (rig.runs.read_run): the loading branch of a ramp (steps with
-direction "up", a measured angle and a calibrator pressure; precondition steps left out
-unless --include-precondition) gives angle against calibrator pressure; a block run's
-loading steps give the blocking force against it. Each step's calibrator_std_kPa sets
-its zero band (simulator.fit.zero_band_kPa: a reading within
-max(3 std, 0.05 kPa) of zero, the calibrator's noise at rest, is 0 kPa for the model; a
-truly negative one is left out with a warning naming the step). The base design
-is the runs' own (their manifests must agree), or --design FILE. simulator.fit does the
-least squares; this module reads the runs and prints.
+From each run folder (rig.fit_runs.observations_from_runs): the loading steps of the
+conditioned cycles of a ramp (precondition steps, and the first cycle of a multi-cycle run
+without them, are left out unless --include-precondition / --all-cycles) give angle against
+calibrator pressure, each cycle a replicate; the first loading and the unloading steps are
+kept as reference views for the interval's discrepancy term; a block run's loading steps
+give the blocking force. Each step's calibrator_std_kPa sets its zero band
+(simulator.fit.zero_band_kPa). The base design is the runs' own (their manifests must
+agree), or --design FILE. simulator.fit does the least squares and the intervals;
+--per-specimen fits each specimen on its own and the population (rig.fit_population).
+This module reads the arguments and prints.
 """
 
 from __future__ import annotations
@@ -26,9 +27,11 @@ def register(subparsers) -> None:
         help="fit the simulator's uncertain parameters to measured runs",
         description="Fit Design fields (default b_mm) to the runs' angle against calibrator "
         "pressure on the loading branches, and to the blocking force of block runs, by "
-        "bounded nonlinear least squares on the FE model. Prints each value with its 95 %% "
-        "interval, the residuals per step and the correlations, and says when a parameter "
-        "is not identifiable from the data.",
+        "bounded nonlinear least squares on the FE model. Prints each value with its 95 % "
+        "interval (the cycle as the replicate, plus a discrepancy term from the first "
+        "loading and the unloading branch), the residuals per step, the correlations and "
+        "the lack of fit; says why there is no interval (a cap, a bound, a pair the data "
+        "cannot tell apart: then the combination that is identified).",
     )
     p.add_argument("runs", nargs="*", metavar="RUN", help="run folder(s): ramp and/or block runs")
     p.add_argument(

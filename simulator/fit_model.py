@@ -46,8 +46,10 @@ def model_response(
         d = Design.from_dict(design)
         if angle_kPa:
             want = sorted({_pkey(p) for p in angle_kPa})
+            exact = sorted({0.0, *want})
             grid = path_grid(want)
-            res = solve_path(d, grid)
+            # the grid where it has fewer load steps (many distinct readings), else exact
+            res = solve_path(d, grid if len(grid) < len(exact) else exact)
             P = np.array([pt.pressure_kPa for pt in res.points])
             A = np.array([pt.angle_deg for pt in res.points])
             top = P[-1] if P.size else -1.0
@@ -63,10 +65,10 @@ def model_response(
 
 
 def path_grid(pressures_kPa: Sequence[float]) -> list[float]:
-    """The load steps the path is solved at: the PATH_GRID_KPA nodes from 0 up to the node
-    above the largest pressure wanted (the angle between nodes is interpolated linearly;
-    a path's cost grows with its load steps, and the calibrator's readings are all
-    different)."""
+    """The load steps the path is solved at when they are fewer than the distinct pressures
+    wanted: the PATH_GRID_KPA nodes from 0 up to the node above the largest (the angle
+    between nodes is interpolated linearly; a path's cost grows with its load steps, and
+    the calibrator's readings of several cycles are all different)."""
     top = max([0.0, *map(float, pressures_kPa)])
     n = int(math.ceil(top / PATH_GRID_KPA - 1e-9))
     return [round(i * PATH_GRID_KPA, 6) for i in range(n + 1)]

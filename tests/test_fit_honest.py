@@ -311,9 +311,10 @@ def test_softbend_fit_per_specimen_bad_input_is_one_line(tmp_path, capsys):
 
 
 def test_the_path_grid_interpolates_within_its_stated_error():
-    """model_response solves on the PATH_GRID_KPA grid and interpolates: against direct
-    solves at odd pressures, within the linear-interpolation bound max|a''| h^2 / 8 from the
-    path's own second differences (coarse actuator, more curved than the prototype)."""
+    """model_response solves on the PATH_GRID_KPA grid (when it has fewer load steps than
+    the pressures wanted) and interpolates: against a direct solve at odd pressures, within
+    the linear-interpolation bound max|a''| h^2 / 8 from the path's own second differences
+    (coarse actuator, more curved than the prototype)."""
     from simulator import solve_path
     from simulator.fit import PATH_GRID_KPA, model_response, path_grid
 
@@ -323,8 +324,9 @@ def test_the_path_grid_interpolates_within_its_stated_error():
     a = np.array([pt.angle_deg for pt in grid.points])
     curvature = np.max(np.abs(np.diff(a, 2))) / PATH_GRID_KPA**2
     bound = curvature * PATH_GRID_KPA**2 / 8
-    got = model_response(d.to_dict(), [3.7, 11.2], [])["angle_deg"]
-    direct = solve_path(d, [0.0, 3.7, 11.2])
+    odd = [1.1, 2.3, 3.7, 5.2, 6.9, 8.1, 9.4, 11.2]  # more than the 6 grid nodes: the grid
+    got = model_response(d.to_dict(), odd, [])["angle_deg"]
+    direct = solve_path(d, [0.0, *odd])
     for pt in direct.points[1:]:
         err = abs(got[round(pt.pressure_kPa, 6)] - pt.angle_deg)
         assert err <= 1.2 * bound, (pt.pressure_kPa, err, bound)

@@ -7,15 +7,23 @@
 
 The residuals are the model minus the measurement, angles in deg divided by SIGMA_ANGLE_DEG
 and forces in N divided by SIGMA_FORCE_N (a choice: the relative weight of the two kinds of
-data; the overall scale is estimated from the residuals). scipy.optimize.least_squares
-(trust region reflective, inside the bounds) minimises their sum of squares. Its Jacobian
-is by forward finite differences, one model solve per parameter, all solved at once: in
-worker processes set up as the sweep's (spawned, one BLAS thread each), or on a Dask
-cluster. At the solution, with J the Jacobian of the weighted residuals, m data and p
-parameters, s^2 = sum r^2 / (m - p), cov = s^2 (J^T J)^-1 and the 95 % interval is
-value +- t(0.975, m - p) sqrt(cov_ii). A parameter is "not identifiable" when J is rank
-deficient (the data cannot tell it from the others), or its interval is wider than its
-bounds (the data barely constrain it); then no interval is claimed for it.
+data). scipy.optimize.least_squares (trust region reflective, inside the bounds) minimises
+their sum of squares. Its Jacobian is by forward finite differences, one model solve per
+parameter, all solved at once: in worker processes set up as the sweep's (spawned, one BLAS
+thread each), or on a Dask cluster. The model (simulator.fit_model) solves the FE path on a
+PATH_GRID_KPA grid and interpolates to the measured pressures.
+
+The intervals (simulator.fit_intervals): the cycle is the replicate (Observations.group),
+not the step, and a discrepancy term (the shift that fitting the first loading or the down
+branch instead would make) bounds the bias of an elastic model on a rubber specimen; with
+one group only the steps are the replicates (s^2 (J^T J)^-1, Student's t) and
+result.replicate says "step". No interval where the least squares failed, stopped at
+max_evaluations or ended on a bound (result.no_interval says which), where J is rank
+deficient, where an interval is wider than WIDTH_SHARE_LIMIT of the bounds, or for a pair
+correlated beyond CORRELATION_LIMIT: that pair is result.combinations, one identified
+combination (b_mm * E_MPa^a, with its interval) and one direction that is not.
+result.lack_of_fit: is the residual pattern systematic (the lack-of-fit F test with the
+cycles' repeats as pure error), the statistic, and one line naming the pattern.
 
 Measured pressures near zero: a calibrator at rest reads noise around zero (-0.005 kPa is
 an ordinary rest reading). A reading with |p| <= zero_band_kPa(std) = max(ZERO_BAND_SIGMAS
@@ -34,6 +42,19 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from simulator import fit_intervals
+
+# the model and the evaluator live in simulator.fit_model; re-exported (this module's API)
+from simulator.fit_model import (  # noqa: F401
+    PATH_GRID_KPA,
+    Evaluator,
+    FitError,
+    ResponseFn,
+    _pkey,
+    model_response,
+    path_grid,
+)
 
 SIGMA_ANGLE_DEG = 1.0  # weight of an angle residual (choice: about the rig's angle scatter)
 SIGMA_FORCE_N = 0.05  # weight of a force residual (choice: about the load cell's scatter)
@@ -56,10 +77,6 @@ DEFAULT_BOUNDS = {
 FITTABLE = tuple(DEFAULT_BOUNDS)
 
 
-class FitError(ValueError):
-    """A fit that cannot be set up (bad parameter, bounds, no data); one line."""
-
-
 @dataclass
 class Observations:
     """Measured points: (pressure_kPa, value, label) with label e.g. "run-id step 3"."""
@@ -69,6 +86,14 @@ class Observations:
     # label -> standard deviation (kPa) of the pressure readings of that point's step (the
     # calibrator's noise): sets the point's zero band; absent: ZERO_BAND_MIN_KPA alone
     pressure_std_kPa: dict[str, float] = field(default_factory=dict)
+    # label -> the replicate it belongs to ("RUN cycle 2"): the cycle, not the step, is the
+    # replicate of the intervals (simulator.fit_intervals); absent: one group
+    group: dict[str, str] = field(default_factory=dict)
+    # label -> the step's setpoint (kPa): the levels of the lack-of-fit test
+    level_kPa: dict[str, float] = field(default_factory=dict)
+    # angle points not fitted, other states of the same specimen (view "first loading",
+    # "down branch"): (pressure_kPa, angle_deg, label, view); they set the discrepancy term
+    reference: list[tuple[float, float, str, str]] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.angle) + len(self.force)
@@ -85,7 +110,17 @@ def screen_pressures(obs: Observations) -> tuple[Observations, list[float], list
     """(the points the model is solved at, the measured pressure of each point kept (angles
     then forces, in their order), warnings). A reading within its zero band becomes 0 kPa;
     one below it (a truly negative pressure) is left out, with a warning naming its label."""
-    out = Observations(pressure_std_kPa=dict(obs.pressure_std_kPa))
+    out = Observations(
+        pressure_std_kPa=dict(obs.pressure_std_kPa),
+        group=dict(obs.group),
+        level_kPa=dict(obs.level_kPa),
+    )
+    for p, v, label, view in obs.reference:  # not fitted: a reading in its zero band is 0
+        p = float(p)
+        if abs(p) <= zero_band_kPa(obs.pressure_std_kPa.get(label)):
+            out.reference.append((0.0, v, label, view))
+        elif p > 0:
+            out.reference.append((p, v, label, view))
     measured: list[float] = []
     warnings: list[str] = []
     for src, dst in ((obs.angle, out.angle), (obs.force, out.force)):
@@ -115,6 +150,10 @@ class FittedParam:
     bounds: tuple[float, float]
     identifiable: bool
     why_not: str | None = None
+    # the interval's parts (simulator.fit_intervals): the cycles' spread and the bias bound
+    sampling_half: float | None = None
+    discrepancy_half: float | None = None
+    view_shifts: dict = field(default_factory=dict)  # view -> shift of the value fitting it
 
 
 @dataclass
@@ -130,6 +169,13 @@ class FitResult:
     evaluations: int
     message: str
     warnings: list[str] = field(default_factory=list)  # points left out, and why
+    replicate: str = "step"  # "cycle" (the groups) or "step" (one group only)
+    replicates: int = 0  # how many
+    no_interval: str | None = None  # why the fit claims no interval at all (cap, bound, ...)
+    lack_of_fit: dict | None = None  # simulator.fit_intervals.lack_of_fit
+    combinations: list[dict] = field(default_factory=list)  # correlated pairs
+    reference: list[dict] = field(default_factory=list)  # the views' rows, not fitted
+    status: int = 1  # scipy least_squares status (0: the cap, < 0: failed)
 
     def to_dict(self) -> dict:
         return {
@@ -141,6 +187,9 @@ class FitResult:
                     "bounds": list(v.bounds),
                     "identifiable": v.identifiable,
                     "why_not": v.why_not,
+                    "sampling_half": v.sampling_half,
+                    "discrepancy_half": v.discrepancy_half,
+                    "view_shifts": v.view_shifts,
                 }
                 for k, v in self.params.items()
             },
@@ -153,92 +202,14 @@ class FitResult:
             "evaluations": self.evaluations,
             "message": self.message,
             "warnings": self.warnings,
+            "replicate": self.replicate,
+            "replicates": self.replicates,
+            "no_interval": self.no_interval,
+            "lack_of_fit": self.lack_of_fit,
+            "combinations": self.combinations,
+            "reference": self.reference,
             "design": self.design,
         }
-
-
-# --------------------------------------------------------------------------- the model
-
-
-def _pkey(p: float) -> float:
-    return round(float(p), 6)
-
-
-def model_response(
-    design: dict,
-    angle_kPa: Sequence[float],
-    force_kPa: Sequence[float],
-    fixture: str = "pinned",
-) -> dict:
-    """The model's angle (solve_path) and blocking force (held by `fixture`, one of
-    simulator.FIXTURES) at the given pressures.
-
-    Returns {"angle_deg": {p: deg}, "force_N": {p: N}, "error": None or why}; a pressure
-    the model did not reach is absent. Runs in a worker: plain data in and out."""
-    from simulator import Design, blocking_force, solve_path
-
-    out: dict = {"angle_deg": {}, "force_N": {}, "error": None}
-    try:
-        d = Design.from_dict(design)
-        if angle_kPa:
-            res = solve_path(d, sorted({0.0, *map(float, angle_kPa)}))
-            out["angle_deg"] = {_pkey(pt.pressure_kPa): float(pt.angle_deg) for pt in res.points}
-            if not res.converged:
-                out["error"] = f"path stopped at {res.last_converged_kPa:g} kPa ({res.reason})"
-        if force_kPa:
-            rows = blocking_force(d, sorted({0.0, *map(float, force_kPa)}), fixture=fixture)
-            out["force_N"] = {_pkey(p): float(f) for p, f in rows}
-    except Exception as exc:  # noqa: BLE001 - a trial design that fails is data for the fit
-        out["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300]
-    return out
-
-
-ResponseFn = Callable[[dict, Sequence[float], Sequence[float]], dict]
-
-
-class Evaluator:
-    """Solves several designs at once: in this process (workers=1), in spawned worker
-    processes with one BLAS thread each (as the sweep's), or on a Dask scheduler."""
-
-    def __init__(self, response: ResponseFn, workers: int = 1, dask=None):
-        self.response, self.workers, self.dask = response, max(1, int(workers)), dask
-        self._pool = self._client = None
-        self.count = 0
-
-    def __enter__(self) -> Evaluator:
-        if self.dask is not None:
-            try:
-                from distributed import Client
-            except ImportError as exc:
-                raise FitError(
-                    "--dask needs dask.distributed: pip install 'softbend[dask]'"
-                ) from exc
-            own = isinstance(self.dask, str)
-            self._client = Client(self.dask, timeout="10s") if own else self.dask
-            self._own_client = own
-        elif self.workers > 1:
-            from simulator.sweep import worker_pool
-
-            self._pool = worker_pool(self.workers)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-        if self._client is not None and self._own_client:
-            self._client.close()
-
-    def map(self, designs: list[dict], angle_kPa, force_kPa) -> list[dict]:
-        self.count += len(designs)
-        n = len(designs)
-        if self._client is not None:
-            futs = self._client.map(
-                self.response, designs, [angle_kPa] * n, [force_kPa] * n, pure=False
-            )
-            return self._client.gather(futs)
-        if self._pool is not None and n > 1:
-            return list(self._pool.map(self.response, designs, [angle_kPa] * n, [force_kPa] * n))
-        return [self.response(d, angle_kPa, force_kPa) for d in designs]
 
 
 # --------------------------------------------------------------------------- the fit
@@ -296,12 +267,6 @@ def _residuals(resp: dict, obs: Observations) -> tuple[np.ndarray, list[float | 
     return np.asarray(r, float), model
 
 
-def _t975(dof: int) -> float:
-    from scipy.stats import t
-
-    return float(t.ppf(0.975, dof))
-
-
 def fit_design(
     base,
     obs: Observations,
@@ -334,7 +299,9 @@ def fit_design(
     hi = np.array([bounds[k][1] for k in names])
     start = np.array([float((x0 or {}).get(k, getattr(base, k))) for k in names])
     start = np.clip(start, lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo))
-    angle_kPa = sorted({_pkey(p) for p, _, _ in obs.angle})
+    angle_kPa = sorted(
+        {_pkey(p) for p, _, _ in obs.angle} | {_pkey(p) for p, _, _, _ in obs.reference}
+    )
     force_kPa = sorted({_pkey(p) for p, _, _ in obs.force})
     cache: dict[tuple, dict] = {}
     say = progress or (lambda msg: None)
@@ -362,11 +329,14 @@ def fit_design(
             h = FD_RELATIVE_STEP * np.maximum(np.abs(x), 1e-3 * (hi - lo))
             return np.where(x + h <= hi, h, -h)
 
-        def jac(x):
+        def shifted(x):
             h = steps(x)
-            shifted = [x + h[j] * np.eye(len(x))[j] for j in range(len(x))]
-            r0 = fun(x) if tuple(x) not in cache else _residuals(cache[tuple(x)], obs)[0]
-            cols = [_residuals(g, obs)[0] for g in responses(shifted)]
+            return h, [x + h[j] * np.eye(len(x))[j] for j in range(len(x))]
+
+        def jac(x, rows=_residuals):
+            h, pts = shifted(x)
+            r0 = fun(x) if tuple(x) not in cache else rows(cache[tuple(x)], obs)[0]
+            cols = [rows(g, obs)[0] for g in responses(pts)]
             return np.column_stack([(c - r0) / h[j] for j, c in enumerate(cols)])
 
         sol = least_squares(
@@ -382,15 +352,41 @@ def fit_design(
         )
         x = sol.x
         J = jac(x)
+        J_ref = jac(x, _reference_residuals) if obs.reference else None
         resp = responses([x])[0]
         evaluations = ev.count
-    res = _summarise(base, obs, names, bounds, x, J, resp, evaluations, sol.message, measured)
+    stop = fit_intervals.stop_reason(int(sol.status), str(sol.message), max_evaluations)
+    res = _summarise(
+        base, obs, names, bounds, x, J, resp, evaluations, sol.message, measured, J_ref, stop
+    )
+    res.status = int(sol.status)
     res.warnings = warnings
     return res
 
 
+def _reference_residuals(resp: dict, obs: Observations) -> tuple[np.ndarray, list]:
+    """The reference views' weighted residuals (model - data), as _residuals."""
+    r, model = [], []
+    for p, v, _, _ in obs.reference:
+        m = resp["angle_deg"].get(_pkey(p))
+        model.append(m)
+        r.append(FAILED_RESIDUAL if m is None else (m - v) / SIGMA_ANGLE_DEG)
+    return np.asarray(r, float), model
+
+
 def _summarise(
-    base, obs, names, bounds, x, J, resp, evaluations, message, measured=None
+    base,
+    obs,
+    names,
+    bounds,
+    x,
+    J,
+    resp,
+    evaluations,
+    message,
+    measured=None,
+    J_ref=None,
+    stop: str | None = None,
 ) -> FitResult:
     r, model = _residuals(resp, obs)
     m, p = len(r), len(names)
@@ -398,27 +394,50 @@ def _summarise(
     sv = np.linalg.svd(J, compute_uv=False)
     rank = int(np.sum(sv > RANK_TOLERANCE * (sv[0] if sv.size and sv[0] > 0 else 1.0)))
     failed = [i for i, v in enumerate(model) if v is None]
+    labels = [lab for _, _, lab in obs.angle] + [lab for _, _, lab in obs.force]
+    groups = fit_intervals.group_rows(labels, obs.group)
     cov = None
     if rank == p and dof > 0 and not failed:
         s2 = float(r @ r) / dof
         cov = s2 * np.linalg.inv(J.T @ J)
-    t = _t975(dof) if dof > 0 else math.inf
+    per_group: dict = {}
+    per_view: dict = {}
+    ref_r, ref_model = _reference_residuals(resp, obs) if obs.reference else (np.zeros(0), [])
+    if cov is not None and len(groups) >= 2:
+        per_group = fit_intervals.replicate_estimates(x, J, r, groups)
+    if cov is not None and J_ref is not None and all(v is not None for v in ref_model):
+        per_view = fit_intervals.view_estimates(x, J_ref, ref_r, [v for *_, v in obs.reference])
+    replicate = "cycle" if per_group else "step"
     params, corr = {}, {}
     for j, k in enumerate(names):
         lo, hi = bounds[k]
         why = None
         ci = std = None
+        parts: dict = {}
         if failed:
             why = f"the model did not reach {len(failed)} measured point(s): {resp['error']}"
         elif rank < p:
             why = f"the Jacobian is rank deficient ({rank} of {p}): the data cannot tell it apart"
+        elif stop:
+            why = stop
+        elif fit_intervals.on_bound(float(x[j]), lo, hi):
+            why = fit_intervals.on_bound(float(x[j]), lo, hi)
         elif cov is not None:
             std = math.sqrt(max(cov[j, j], 0.0))
-            ci = (x[j] - t * std, x[j] + t * std)
-            if ci[1] - ci[0] > hi - lo:
+            if per_group:
+                w = np.eye(p)[j]
+                parts = fit_intervals.functional_interval(w, float(x[j]), per_group, per_view)
+                ci = parts["ci95"]
+            else:  # one replicate group: the steps (s^2 (J^T J)^-1) plus the views' shifts
+                parts = fit_intervals.functional_interval(
+                    np.eye(p)[j], float(x[j]), {}, per_view, step_cov=cov, step_dof=dof
+                )
+                ci = parts["ci95"]
+            share = fit_intervals.WIDTH_SHARE_LIMIT
+            if ci is not None and ci[1] - ci[0] > share * (hi - lo):
                 why = (
-                    f"its 95 % interval ({ci[0]:.4g} .. {ci[1]:.4g}) is wider than its bounds "
-                    f"({lo:g} .. {hi:g})"
+                    f"its 95 % interval ({ci[0]:.4g} .. {ci[1]:.4g}) is wider than "
+                    f"{100 * share:.0f} % of its bounds ({lo:g} .. {hi:g})"
                 )
         params[k] = FittedParam(
             value=float(x[j]),
@@ -427,7 +446,11 @@ def _summarise(
             bounds=(lo, hi),
             identifiable=why is None,
             why_not=why,
+            sampling_half=parts.get("sampling_half"),
+            discrepancy_half=parts.get("discrepancy_half"),
+            view_shifts=parts.get("view_shifts", {}),
         )
+    combos = []
     if cov is not None:
         sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
         c = cov / np.outer(sd, sd)
@@ -435,6 +458,18 @@ def _summarise(
             a: {b: round(float(c[i, j]), 4) for j, b in enumerate(names)}
             for i, a in enumerate(names)
         }
+        combos = fit_intervals.combinations(names, x, cov, per_group, per_view, dof)
+        for cb in combos:  # never both "identifiable": one combination is, one direction not
+            a, b = cb["params"]
+            for k, other in ((a, b), (b, a)):
+                fp = params[k]
+                why = (
+                    f"cannot be told apart from {other} (correlation {cb['correlation']:+.3f}"
+                    f", limit {fit_intervals.CORRELATION_LIMIT}): only "
+                    f"{cb['identified']['combination']} is identified"
+                )
+                fp.identifiable, fp.ci95 = False, None
+                fp.why_not = why if fp.why_not is None else f"{fp.why_not}; {why}"
     rows = []
     points = [("angle_deg", pt) for pt in obs.angle] + [("force_N", pt) for pt in obs.force]
     measured = measured or [pt[0] for _, pt in points]
@@ -448,8 +483,22 @@ def _summarise(
                 "measured": v,
                 "model": mv,
                 "residual": None if mv is None else mv - v,
+                "group": obs.group.get(label),
+                "level_kPa": obs.level_kPa.get(label),
             }
         )
+    ref_rows = [
+        {
+            "quantity": "angle_deg",
+            "view": view,
+            "label": label,
+            "pressure_kPa": pkpa,
+            "measured": v,
+            "model": mv,
+            "residual": None if mv is None else mv - v,
+        }
+        for (pkpa, v, label, view), mv in zip(obs.reference, ref_model)
+    ]
 
     def rms(key):
         v = [
@@ -471,6 +520,12 @@ def _summarise(
         jacobian_rank=rank,
         evaluations=evaluations,
         message=str(message),
+        replicate=replicate,
+        replicates=len(per_group) if per_group else m,
+        no_interval=stop,
+        lack_of_fit=fit_intervals.lack_of_fit(rows, p, ref_rows) if not failed else None,
+        combinations=combos,
+        reference=ref_rows,
     )
 
 

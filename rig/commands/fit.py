@@ -1,22 +1,24 @@
 """`softbend fit RUN...`: fit the simulator's uncertain Design fields to measured runs.
 
-From each run folder (rig.runs.read_run): the loading branch of a ramp (steps with
-direction "up", a measured angle and a calibrator pressure; precondition steps left out
-unless --include-precondition) gives angle against calibrator pressure; a block run's
-loading steps give the blocking force against it. Each step's calibrator_std_kPa sets
-its zero band (simulator.fit.zero_band_kPa: a reading within
-max(3 std, 0.05 kPa) of zero, the calibrator's noise at rest, is 0 kPa for the model; a
-truly negative one is left out with a warning naming the step). The base design
-is the runs' own (their manifests must agree), or --design FILE. simulator.fit does the
-least squares; this module reads the runs and prints.
+From each run folder (rig.fit_runs.observations_from_runs): the loading steps of the
+conditioned cycles of a ramp (precondition steps, and the first cycle of a multi-cycle run
+without them, are left out unless --include-precondition / --all-cycles) give angle against
+calibrator pressure, each cycle a replicate; the first loading and the unloading steps are
+kept as reference views for the interval's discrepancy term; a block run's loading steps
+give the blocking force. Each step's calibrator_std_kPa sets its zero band
+(simulator.fit.zero_band_kPa). The base design is the runs' own (their manifests must
+agree), or --design FILE. simulator.fit does the least squares and the intervals;
+--per-specimen fits each specimen on its own and the population (rig.fit_population).
+This module reads the arguments and prints.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
+
+from rig.fit_runs import observations_from_runs  # noqa: F401 - re-exported (tests, scripts)
 
 
 def register(subparsers) -> None:
@@ -25,11 +27,41 @@ def register(subparsers) -> None:
         help="fit the simulator's uncertain parameters to measured runs",
         description="Fit Design fields (default b_mm) to the runs' angle against calibrator "
         "pressure on the loading branches, and to the blocking force of block runs, by "
-        "bounded nonlinear least squares on the FE model. Prints each value with its 95 %% "
-        "interval, the residuals per step and the correlations, and says when a parameter "
-        "is not identifiable from the data.",
+        "bounded nonlinear least squares on the FE model. Prints each value with its 95 % "
+        "interval (the cycle as the replicate, plus a discrepancy term from the first "
+        "loading and the unloading branch), the residuals per step, the correlations and "
+        "the lack of fit; says why there is no interval (a cap, a bound, a pair the data "
+        "cannot tell apart: then the combination that is identified).",
     )
-    p.add_argument("runs", nargs="+", metavar="RUN", help="run folder(s): ramp and/or block runs")
+    p.add_argument("runs", nargs="*", metavar="RUN", help="run folder(s): ramp and/or block runs")
+    p.add_argument(
+        "--per-specimen",
+        action="store_true",
+        help="fit each specimen's runs on their own (the runs' specimen ids) and give the "
+        "population's mean and s.d. against the manufacturing tolerance band",
+    )
+    p.add_argument(
+        "--specimen",
+        action="append",
+        default=[],
+        metavar="ID",
+        help="with --per-specimen: the catalogue's complete ramp/block runs of this specimen "
+        "(repeatable)",
+    )
+    p.add_argument(
+        "--campaign",
+        metavar="NAME",
+        help="with --per-specimen: the complete ramp/block runs of this campaign",
+    )
+    p.add_argument(
+        "--all-cycles",
+        action="store_true",
+        help="fit every cycle (default: the conditioned ones; a run without precondition "
+        "steps leaves its first cycle out)",
+    )
+    from rig.catalogue import add_data_argument
+
+    add_data_argument(p)
     p.add_argument(
         "--params",
         default="b_mm",
@@ -81,91 +113,6 @@ def parse_bounds(text: str) -> dict[str, tuple[float, float]]:
     return out
 
 
-def _number(v) -> float | None:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
-
-
-def _true(v) -> bool:
-    return str(v).strip().lower() in ("true", "1", "1.0")
-
-
-def observations_from_runs(run_dirs, include_precondition: bool = False):
-    """(Observations, base design dict or None, notes) from the run folders. Precondition
-    steps (steps.csv phase "precondition") are left out unless include_precondition; then a
-    run of kind precondition counts as a ramp."""
-    from rig.errors import BadInput
-    from rig.runs import read_run
-    from simulator.fit import Observations
-
-    obs = Observations()
-    designs, notes = [], []
-    for d in run_dirs:
-        try:
-            run = read_run(d)
-        except (FileNotFoundError, ValueError) as exc:
-            raise BadInput(str(exc)) from None
-        kind = run.manifest.get("kind")
-        rid = run.manifest.get("run_id") or Path(d).name
-        if kind == "precondition" and not include_precondition:
-            raise BadInput(
-                f"{d}: a precondition run is left out of fits (its cycles condition the "
-                "specimen); give ramp or block runs, or --include-precondition"
-            )
-        if kind not in ("ramp", "block", "precondition"):
-            raise BadInput(f"{d}: a {kind} run has nothing to fit (give ramp or block runs)")
-        if kind == "precondition":
-            kind = "ramp"  # its loading branches: angle against pressure
-        if run.status != "complete":
-            notes.append(f"{rid}: {run.status} ({run.reason}); its complete steps are used")
-        if run.manifest.get("design"):
-            designs.append(run.manifest["design"])
-        used = skipped = 0
-        for _, st in run.steps.iterrows():
-            if str(st.get("direction")) != "up":
-                continue
-            if not include_precondition and str(st.get("phase")) == "precondition":
-                skipped += 1
-                continue
-            p = _number(st.get("calibrator_kPa"))
-            if p is None:
-                continue
-            label = f"{rid} step {int(st['step'])}"
-            std = _number(st.get("calibrator_std_kPa"))
-            if std is not None:
-                obs.pressure_std_kPa[label] = std
-            if kind == "ramp":
-                a = _number(st.get("angle_deg"))
-                if a is not None and _true(st.get("angle_ok")):
-                    obs.angle.append((p, abs(a), label))
-                    used += 1
-            else:
-                f = _number(st.get("force_N"))
-                if f is not None:
-                    obs.force.append((p, f, label))
-                    used += 1
-        notes.append(
-            f"{rid}: {kind}, {used} loading steps used"
-            + (f" ({skipped} precondition steps left out)" if skipped else "")
-        )
-    base = None
-    if designs:
-        from simulator import Design
-
-        fields = [f for f in Design.__dataclass_fields__]
-        first = {k: designs[0].get(k) for k in fields}
-        for other in designs[1:]:
-            if {k: other.get(k) for k in fields} != first:
-                raise BadInput(
-                    "the runs were made on different designs; fit them one design at a time"
-                )
-        base = designs[0]
-    return obs, base, notes
-
-
 def run(args) -> int:
     from rig.errors import BadInput, RunFailed
     from simulator import Design, DesignError
@@ -195,8 +142,14 @@ def run(args) -> int:
     for d in args.runs:
         if not Path(d).is_dir():
             raise BadInput(f"{d}: no such run folder")
+    if (args.specimen or args.campaign) and not args.per_specimen:
+        raise BadInput("--specimen and --campaign go with --per-specimen")
+    if args.per_specimen:
+        return run_per_specimen(args, names, bounds)
+    if not args.runs:
+        raise BadInput("give the run folder(s) to fit (or --per-specimen --specimen ID)")
     obs, run_design, notes = observations_from_runs(
-        args.runs, getattr(args, "include_precondition", False)
+        args.runs, getattr(args, "include_precondition", False), args.all_cycles
     )
     try:
         if args.design:
@@ -255,13 +208,104 @@ def run(args) -> int:
     return 0
 
 
+def run_per_specimen(args, names, bounds) -> int:
+    """`--per-specimen`: each specimen's fit and the population (rig.fit_population)."""
+    from rig.catalogue import data_dir_from
+    from rig.errors import BadInput
+    from rig.fit_population import fit_per_specimen, runs_by_specimen, runs_from_catalogue
+    from simulator import Design, DesignError
+
+    dirs = [Path(d) for d in args.runs]
+    if args.specimen or args.campaign:
+        specimens = [s.strip() for item in args.specimen for s in item.split(",") if s.strip()]
+        dirs += runs_from_catalogue(data_dir_from(args.data), specimens, args.campaign)
+    if not dirs:
+        raise BadInput("--per-specimen: give run folders, --specimen ID or --campaign NAME")
+    if args.include_precondition:
+        raise BadInput("--per-specimen fits conditioned cycles; leave out --include-precondition")
+    if args.out:
+        raise BadInput("--out writes one fitted design; not with --per-specimen")
+    try:
+        base = Design.from_toml(args.design) if args.design else None
+    except DesignError as exc:
+        raise BadInput(str(exc)) from None
+    groups = runs_by_specimen(dict.fromkeys(dirs))
+    doc = fit_per_specimen(
+        groups,
+        names,
+        bounds,
+        base=base,
+        workers=args.workers or 1,
+        dask=args.dask,
+        fixture=args.fixture,
+        all_cycles=args.all_cycles,
+        progress=lambda m: print(f"softbend fit: {m}", file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print_population(doc, names)
+    return 0
+
+
+def print_population(doc: dict, names) -> None:
+    print(f"{'specimen':>16} {'parameter':>10} {'value':>10} {'95 % interval':>24}")
+    for sid, d in doc["specimens"].items():
+        for k in names:
+            v = d["params"][k]
+            ci = f"{v['ci95'][0]:.5g} .. {v['ci95'][1]:.5g}" if v["ci95"] else "no interval"
+            print(f"{sid:>16} {k:>10} {v['value']:10.5g} {ci:>24}")
+            if v["why_not"]:
+                print(f"{'':>16} {'':>10} {v['why_not']}")
+    for k, pop in doc["population"].items():
+        band = pop.get("band")
+        head = f"population {k}: {pop['n']} specimen(s)"
+        if "sd" in pop:
+            head += (
+                f", mean {pop['mean']:.5g} (95 % {pop['mean_ci95'][0]:.5g} .. "
+                f"{pop['mean_ci95'][1]:.5g}), s.d. {pop['sd']:.3g} (95 % {pop['sd_ci95'][0]:.3g}"
+                f" .. {pop['sd_ci95'][1]:.3g})"
+            )
+        if band:
+            head += f"; drawing {pop['nominal']:.4g}, band {band[0]:.4g} .. {band[1]:.4g}"
+        print(head)
+        print(f"  {pop['verdict']}")
+        if pop.get("outside_band"):
+            print(f"  outside the band: {', '.join(pop['outside_band'])}")
+        if pop.get("left_out"):
+            print(f"  {pop['left_out']}")
+
+
 def print_human(res) -> None:
     print(f"{'parameter':>10} {'value':>10} {'95 % interval':>24}  bounds")
     for k, v in res.params.items():
         ci = f"{v.ci95[0]:.5g} .. {v.ci95[1]:.5g}" if v.ci95 else "not identifiable"
         print(f"{k:>10} {v.value:10.5g} {ci:>24}  {v.bounds[0]:g}..{v.bounds[1]:g}")
         if v.why_not:
-            print(f"{'':>10} not identifiable: {v.why_not}")
+            print(f"{'':>10} no interval: {v.why_not}")
+        elif v.sampling_half is not None:
+            shifts = ", ".join(f"{w} {s:+.4g}" for w, s in v.view_shifts.items())
+            print(
+                f"{'':>10} half-width {v.sampling_half:.3g} from the {res.replicates} "
+                f"{res.replicate}s + {v.discrepancy_half or 0:.3g} discrepancy"
+                + (f" (fitting instead: {shifts})" if shifts else "")
+            )
+    if res.no_interval:
+        print(f"no interval: {res.no_interval}")
+    for cb in res.combinations:
+        idf, nid = cb["identified"], cb["not_identified"]
+        ci = f"{idf['ci95'][0]:.5g} .. {idf['ci95'][1]:.5g}" if idf["ci95"] else "no interval"
+        print(
+            f"identified: {idf['combination']} = {idf['value']:.5g} (95 % {ci}); not "
+            f"identified: the direction {nid['direction']} ({nid['std_ratio']:.3g} x less "
+            f"constrained; correlation {cb['correlation']:+.3f})"
+        )
+    lof = res.lack_of_fit
+    if lof:
+        print(
+            f"lack of fit: {'systematic' if lof['systematic'] else 'not systematic'} "
+            f"({lof['test']}: {lof['statistic']:.3g}, p {lof['p']:.2g}); {lof['pattern']}"
+        )
     if len(res.correlations) > 1:
         names = list(res.correlations)
         print(

@@ -22,7 +22,7 @@ SCRIPTS = (
 )
 # band (the prediction band) runs the model; tolerances is the table it and the virtual rig
 # draw from, which no nominal solve reads
-SCRIPT_PREFIXES = ("reproduce", "identify", "sweep", "band", "tolerances")
+SCRIPT_PREFIXES = ("reproduce", "identify", "sweep", "band", "tolerances", "fit_")
 
 
 def is_core_file(name: str) -> bool:

@@ -20,7 +20,7 @@ BENCHMARKS = {
     "vision": ("vision.bench", "vision: frames per second and accuracy per method"),
     "soak": ("rig.soak", "the demo's ramp run K times beside N CPU-bound processes"),
     "band": ("simulator.band_bench", "the prediction band of one design at six pressures"),
-    "fit-coverage": ("rig.fit_coverage", "do the fit's 95 % intervals contain the truth?"),
+    "fit-coverage": ("rig.fit_coverage", "do the fit's 95 %% intervals contain the truth?"),
 }
 
 

@@ -28,7 +28,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="run a benchmark and print its numbers")
     sub = p.add_subparsers(title="benchmarks", dest="benchmark", metavar="BENCHMARK")
     for name, (module_name, help_text) in BENCHMARKS.items():
-        q = sub.add_parser(name, help=help_text, description=help_text)
+        q = sub.add_parser(name, help=help_text, description=help_text.replace("%%", "%"))
         q.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         try:
             module = importlib.import_module(module_name)

@@ -240,6 +240,7 @@ class DesignSearch:
     evaluations: int
     took_s: float
     log: list[dict] = field(default_factory=list, repr=False)
+    band: dict | None = None  # the best design's band (simulator.design_band), if made
 
     @property
     def meets(self) -> bool:
@@ -263,7 +264,9 @@ class DesignSearch:
             "took_s": round(self.took_s, 2),
             "targets": [t.to_dict() for t in self.spec.targets],
             "limits": self.spec.limits,
-            "band": None,  # the prediction band (study report) is not wired in yet
+            # the best design's band over the tolerances (simulator.design_band), added by
+            # `softbend design` unless --no-band
+            "band": self.band,
         }
 
 

@@ -19,6 +19,7 @@ SCRIPTS = (
     "targets.py",
     "layouts.py",
     "design_bench.py",
+    "design_band.py",
 )
 # band (the prediction band) runs the model; tolerances is the table it and the virtual rig
 # draw from, which no nominal solve reads

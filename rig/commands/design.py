@@ -30,6 +30,12 @@ def register(subparsers) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     g.add_argument("--dask", metavar="ADDRESS", help="a dask.distributed scheduler address")
+    p.add_argument(
+        "--no-band",
+        action="store_true",
+        help="skip the best design's prediction band over the manufacturing tolerances "
+        "(about 9 more FE solves per quantity; a target the band crosses is at risk)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
 
@@ -55,6 +61,16 @@ def run(args) -> int:
         progress=lambda msg: print(f"softbend design: {msg}", file=sys.stderr, flush=True),
     )
     doc = out.to_dict()
+    if not args.no_band and not args.dask:
+        from simulator.design_band import target_bands
+
+        out.band = target_bands(
+            out.best["design"],
+            spec.targets,
+            workers=args.workers or 1,
+            progress=lambda msg: print(f"softbend design: {msg}", file=sys.stderr),
+        )
+        doc["band"] = out.band
     if args.out:
         verdict = (
             "meets every target" if out.meets else "CLOSEST, misses: " + "; ".join(out.missed())
@@ -111,4 +127,17 @@ def print_human(out) -> None:
             f"{'meets' if v['meets'] else 'MISSES'}; largest difference from the search "
             f"{_fmt(v['max_abs_difference'])}"
         )
+    band = out.band
+    if band and "error" in band:
+        print(f"the best design's band: {band['error']}")
+    elif band:
+        for r in band["targets"]:
+            if r.get("band", True) is None:
+                print(f"band, {r['target']}: {r['why']}")
+                continue
+            risk = "AT RISK: the band crosses the target" if r["at_risk"] else "inside"
+            print(
+                f"band (5-95 % over the tolerances), {r['target']}: "
+                f"{_fmt(r['p05'])} to {_fmt(r['p95'])}: {risk}"
+            )
     print(f"{out.evaluations} FE solves, {out.took_s:.1f} s", file=sys.stderr)

@@ -77,7 +77,6 @@ def actuator_mesh(design: Design, h: float):
 def continuum_actuator(design: Design, h: float, progress=None) -> ActuatorResponse:
     from skfem import (
         Basis,
-        BilinearForm,
         ElementTetP2,
         ElementVector,
         FacetBasis,
@@ -85,7 +84,9 @@ def continuum_actuator(design: Design, h: float, progress=None) -> ActuatorRespo
         MeshTet,
         asm,
     )
-    from skfem.helpers import ddot, div, dot, sym_grad
+    from skfem.helpers import dot
+
+    from simulator.continuum.elastic import elasticity_form as form
 
     t0 = time.perf_counter()
     d = design
@@ -97,15 +98,6 @@ def continuum_actuator(design: Design, h: float, progress=None) -> ActuatorRespo
     mesh = MeshTet(np.ascontiguousarray(p), np.ascontiguousarray(c))
     e = ElementVector(ElementTetP2())
     basis = Basis(mesh, e)
-
-    def form(E, nu):
-        lam, mu = E * nu / ((1 + nu) * (1 - 2 * nu)), E / (2 * (1 + nu))
-
-        @BilinearForm
-        def a(u, v, _):
-            return 2 * mu * ddot(sym_grad(u), sym_grad(v)) + lam * div(u) * div(v)
-
-        return a
 
     E_r = 2 * d.mu_MPa * (1 + RUBBER_NU)
     K = asm(form(E_r, RUBBER_NU), Basis(mesh, e, elements=np.flatnonzero(~is_lat)))

@@ -111,17 +111,12 @@ def continuum_cell(
 
 def solid_response(p, c, w, l, t, E, nu, h=None, t0=None) -> CellResponse:
     """The 2 x 2 response of any solid meshed in the cell's box (points (3, N) in s, z, r)."""
-    from skfem import Basis, BilinearForm, ElementTetP2, ElementVector, MeshTet, asm
-    from skfem.helpers import ddot, div, sym_grad
+    from skfem import Basis, ElementTetP2, ElementVector, MeshTet, asm
+
+    from simulator.continuum.elastic import elasticity_form
 
     t0 = time.perf_counter() if t0 is None else t0
-    lam, mu = E * nu / ((1 + nu) * (1 - 2 * nu)), E / (2 * (1 + nu))
-
-    @BilinearForm
-    def elasticity(u, v, _):  # isotropic linear elasticity, written out (3x faster than
-        # skfem.models.elasticity's C(eps), which builds identity tensors per basis pair)
-        return 2 * mu * ddot(sym_grad(u), sym_grad(v)) + lam * div(u) * div(v)
-
+    elasticity = elasticity_form(E, nu)
     mesh = MeshTet(np.ascontiguousarray(p), np.ascontiguousarray(c))
     basis = Basis(mesh, ElementVector(ElementTetP2()))
     K = asm(elasticity, basis)

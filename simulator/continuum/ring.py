@@ -136,7 +136,6 @@ def continuum_ring(
     """The half ring in 3-D (linear elasticity, P2 tetrahedra), per kPa."""
     from skfem import (
         Basis,
-        BilinearForm,
         ElementTetP2,
         ElementVector,
         FacetBasis,
@@ -144,7 +143,9 @@ def continuum_ring(
         MeshTet,
         asm,
     )
-    from skfem.helpers import ddot, div, dot, sym_grad
+    from skfem.helpers import dot
+
+    from simulator.continuum.elastic import elasticity_form as form
 
     t0 = time.perf_counter()
     d = design
@@ -152,15 +153,6 @@ def continuum_ring(
     mesh = MeshTet(np.ascontiguousarray(p), np.ascontiguousarray(c))
     e = ElementVector(ElementTetP2())
     basis = Basis(mesh, e)
-
-    def form(E, nu):
-        lam, mu = E * nu / ((1 + nu) * (1 - 2 * nu)), E / (2 * (1 + nu))
-
-        @BilinearForm
-        def a(u, v, _):
-            return 2 * mu * ddot(sym_grad(u), sym_grad(v)) + lam * div(u) * div(v)
-
-        return a
 
     E_r = 2 * d.mu_MPa * (1 + rubber_nu)
     K = asm(form(E_r, rubber_nu), Basis(mesh, e, elements=np.flatnonzero(~is_lat)))

@@ -16,6 +16,19 @@ import pytest
 from test_campaign import QUICK, ROOT, env, folders, softbend, write
 
 
+def _start_campaign(toml, data, stderr):
+    """`softbend campaign run TOML --data DATA --yes --quiet` in the background."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "rig", "campaign", "run", str(toml), "--data", str(data)]
+        + ["--yes", "--quiet"],
+        cwd=ROOT,
+        env=env(),
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+        text=True,
+    )
+
+
 def test_the_prompt_waits_for_enter_and_end_of_input_ends_cleanly(tmp_path):
     data = tmp_path / "data"
     one = QUICK.format(name="p").replace("repeat = 2", "repeat = 1")
@@ -36,24 +49,7 @@ def test_kill_9_in_the_middle_and_resume_runs_each_planned_run_once(tmp_path):
     data = tmp_path / "data"
     f = write(tmp_path, QUICK.format(name="k9"))
     state_path = data / "campaigns" / "k9" / "campaign.json"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "rig",
-            "campaign",
-            "run",
-            str(f),
-            "--data",
-            str(data),
-            "--yes",
-            "--quiet",
-        ],
-        cwd=ROOT,
-        env=env(),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    proc = _start_campaign(f, data, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline:  # two runs complete and the third one going
@@ -95,25 +91,7 @@ def test_ctrl_c_in_a_run_ends_the_campaign_cleanly_and_resume_finishes(tmp_path)
     data = tmp_path / "data"
     f = write(tmp_path, QUICK.format(name="cc").replace("repeat = 2", "repeat = 1"))
     state_path = data / "campaigns" / "cc" / "campaign.json"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "rig",
-            "campaign",
-            "run",
-            str(f),
-            "--data",
-            str(data),
-            "--yes",
-            "--quiet",
-        ],
-        cwd=ROOT,
-        env=env(),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_campaign(f, data, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:

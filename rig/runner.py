@@ -68,6 +68,7 @@ HEARTBEAT_S = 0.15  # the firmware's host-silence watchdog defaults to 500 ms
 FRESH_S = 0.3  # readings older than this are left out of samples and step means
 STALL_GRACE_S = 0.5  # after a host stall the readers catch up this long before ages count
 CAUSE_WINDOW_S = 5.0  # a stall this recent is named as what preceded a firmware fault
+STALL_EXPLAINS_S = 0.5  # a host stall explains a loop gap at most this much longer
 LEASE_S = 2.0  # the link heartbeats on its own this long after the loop's last sample
 
 
@@ -306,9 +307,10 @@ class Runner(RunShutdown):
         gap = self._loop_gap
         if gap and time.monotonic() - gap[2] > CAUSE_WINDOW_S:
             gap = None
-        # both seen (a loaded machine stalls the host briefly while the loop is held up):
-        # the longer one is what outlasted the lease
-        if gap and not (stall and stall.gap_s >= gap[1]):
+        # both seen: a stop of the whole host is also a gap of its loop (the two measure the
+        # same seconds, within a fraction); a loop held up much longer than a short stall of
+        # the host (a loaded machine) is what outlasted the lease
+        if gap and not (stall and stall.gap_s >= gap[1] - STALL_EXPLAINS_S):
             return f"the run loop was held up {gap[1]:.1f} s at t={gap[0]:.1f} s"
         if stall:
             return stall.describe()

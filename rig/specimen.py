@@ -10,17 +10,10 @@ solution sits a phenomenological rubber layer the simulator does not have (Rubbe
 Mullins softening after the first loading, creep during a dwell, and rate-independent
 hysteresis between the up and down branches.
 
-Tolerances (TOLERANCES, owned by simulator/tolerances.py and re-exported here), each a
-+/- band taken as +/-3 sigma of a normal distribution, truncated at the band:
-- T_mm, the cast Ecoflex tube wall: +/-0.15 mm, ISO 3302-1 class M2 for a closure
-  dimension (C) of 0-4 mm: the wall lies between the mould's core and its shell, two mould
-  parts, so it is a closure dimension.
-- b_mm and t_mm, the cast Hei-Cast 8400 beams (paper, Table 1): +/-0.10 mm, ISO 3302-1
-  class M2 for a fixed dimension (F) of 0-4 mm; a resin- or FDM-printed lattice holds
-  about the same (+/-0.1 mm is the usual printer figure).
-- E_MPa, the rubber batch: +/-5 Shore A, the usual commercial hardness tolerance of
-  moulded rubber, mapped to E by the paper's Table 1 (log-linear between its hardnesses, as
-  simulator.materials does): about -23 % / +29 % at 70A.
+Tolerances (TOLERANCES, owned by simulator/tolerances.py, where each band and its source
+is stated, and re-exported here): T, b, t and the rubber's hardness, each a +/- band taken
+as +/-3 sigma of a normal distribution, truncated at the band; the prediction band
+(simulator/band.py) draws from the same table.
 
 A registered specimen (rig.catalogue) on the virtual rig is lab_specimen_draw(id, design):
 drawn from seed_of_id(id) (SHA-256 of the id: the same draw everywhere), its rubber's memory

@@ -71,13 +71,13 @@ def runs_from_catalogue(data_dir, specimens=(), campaign: str | None = None) -> 
 
 def tolerance_band(name: str, nominal: float) -> tuple[float, float] | None:
     """The drawing's band of a Design field around its nominal value, or None."""
-    from rig.specimen import TOLERANCES, _E_with_shore_offset
+    from simulator.tolerances import TOLERANCES, E_with_shore_offset
 
     if name not in TOLERANCES:
         return None
     band = TOLERANCES[name][0]
     if name == "E_MPa":  # a Shore A band, through Table 1
-        return (_E_with_shore_offset(nominal, -band), _E_with_shore_offset(nominal, band))
+        return (E_with_shore_offset(nominal, -band), E_with_shore_offset(nominal, band))
     return (nominal - band, nominal + band)
 
 

@@ -322,7 +322,8 @@ def test_telemetry_beyond_the_line_rate_is_dropped_and_counted(link):
     link.add_telemetry_listener(frames.append)
     link.set_stream_hz(500)
     time.sleep(0.5)
-    tseq = int(link.request("STREAM", 0).fields["tseq"])
+    # a saturated line (the test's own doing) may hold the reply behind a full TX ring
+    tseq = int(link.request("STREAM", 0, timeout_s=3.0).fields["tseq"])
     time.sleep(0.05)
     link.remove_telemetry_listener(frames.append)
     dropped = link.status()["errors"]["telemetry_dropped"] - drop0

@@ -86,7 +86,7 @@ def continuum_actuator(design: Design, h: float, progress=None) -> ActuatorRespo
     )
     from skfem.helpers import dot
 
-    from simulator.continuum.elastic import elasticity_form as form
+    from simulator.continuum.elastic import bonded_stiffness
 
     t0 = time.perf_counter()
     d = design
@@ -99,9 +99,7 @@ def continuum_actuator(design: Design, h: float, progress=None) -> ActuatorRespo
     e = ElementVector(ElementTetP2())
     basis = Basis(mesh, e)
 
-    E_r = 2 * d.mu_MPa * (1 + RUBBER_NU)
-    K = asm(form(E_r, RUBBER_NU), Basis(mesh, e, elements=np.flatnonzero(~is_lat)))
-    K = K + asm(form(d.E_MPa, d.nu), Basis(mesh, e, elements=np.flatnonzero(is_lat)))
+    K = bonded_stiffness(mesh, e, is_lat, d, RUBBER_NU)
     r_i = d.R_mm - d.T_mm
     P = 1e-3
     inner = inner_facets(mesh, r_i, 0.02 * d.T_mm)

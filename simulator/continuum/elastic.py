@@ -16,3 +16,19 @@ def elasticity_form(E: float, nu: float):
         return 2 * mu * ddot(sym_grad(u), sym_grad(v)) + lam * div(u) * div(v)
 
     return elasticity
+
+
+def bonded_stiffness(mesh, element, is_lattice, design, rubber_nu: float):
+    """The stiffness of the bonded solid: the tube's rubber (E = 2 mu (1 + nu), nearly
+    incompressible) on the tetrahedra that are not lattice, the cells' (E, nu) on those that
+    are (none: rubber only)."""
+    import numpy as np
+    from skfem import Basis, asm
+
+    E_r = 2 * design.mu_MPa * (1 + rubber_nu)
+    rubber = Basis(mesh, element, elements=np.flatnonzero(~is_lattice))
+    K = asm(elasticity_form(E_r, rubber_nu), rubber)
+    if is_lattice.any():
+        cells = Basis(mesh, element, elements=np.flatnonzero(is_lattice))
+        K = K + asm(elasticity_form(design.E_MPa, design.nu), cells)
+    return K

@@ -145,7 +145,7 @@ def continuum_ring(
     )
     from skfem.helpers import dot
 
-    from simulator.continuum.elastic import elasticity_form as form
+    from simulator.continuum.elastic import bonded_stiffness
 
     t0 = time.perf_counter()
     d = design
@@ -154,10 +154,7 @@ def continuum_ring(
     e = ElementVector(ElementTetP2())
     basis = Basis(mesh, e)
 
-    E_r = 2 * d.mu_MPa * (1 + rubber_nu)
-    K = asm(form(E_r, rubber_nu), Basis(mesh, e, elements=np.flatnonzero(~is_lat)))
-    if is_lat.any():
-        K = K + asm(form(d.E_MPa, d.nu), Basis(mesh, e, elements=np.flatnonzero(is_lat)))
+    K = bonded_stiffness(mesh, e, is_lat, d, rubber_nu)
     r_i = d.R_mm + interface_offset_mm - d.T_mm
     P = 1e-3  # 1 kPa in MPa
     inner = inner_facets(mesh, r_i, 0.02 * d.T_mm)

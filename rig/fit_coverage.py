@@ -3,12 +3,14 @@
 The study: N virtual specimens, each the nominal design with the fitted fields drawn within
 the manufacturing tolerances (rig.specimen.draw_specimen; `--all-fields` draws T, b, t and E
 and fits only --params, the harder case of fields the fit is neither told nor fits), tested
-with the rubber layer on (rig.specimen.RubberLayer: Mullins softening, cyclic softening,
-creep, play). Each specimen gets the default precondition plan, then a ramp of --cycles
-cycles (the default ramp plan otherwise), written as one run folder (phase column
-"precondition" then "test"), then `softbend fit`'s own reading of the run
-(rig.commands.fit.observations_from_runs) and simulator.fit.fit_design. Printed: how many
-intervals contain the truth (coverage), the error of the value, the interval widths.
+with the rubber layer on (simulator.rubber.RubberLayer: Mullins softening, cyclic softening,
+creep, play), each specimen's rubber drawn from its batch (specimen_rubber: RUBBER_SCATTER,
+with --shape-scatter SHAPE_SCATTER too). Each specimen gets the default precondition plan,
+then a ramp of --cycles cycles (the default ramp plan otherwise), written as one run folder
+(phase column "precondition" then "test"), then `softbend fit`'s own reading of the run
+(rig.commands.fit.observations_from_runs: the rubber law by default, --rubber elastic the
+conditioned cycles) and simulator.fit_law.fit_specimen. Printed: how many intervals contain the
+truth (coverage), the error of the value, the interval widths.
 
 The virtual run here is stepped in simulated time, not on the wall clock (VirtualRig's
 physics loop runs in real time: minutes a run): the same RubberLayer fed with the chamber
@@ -29,9 +31,17 @@ import time
 
 import numpy as np
 
-VALVE_TAU_S = 0.5  # the ITV2050's step response, first order (rig.virtual's order)
+from simulator.rubber import DT_S, VALVE_TAU_S  # noqa: F401 (the twin's valve and time step)
+
 STEP_S = 2.9  # a step's hold: 4 valve lags + the settle window + two frames (Plan.estimate)
-DT_S = 0.05  # the simulated rig's time step
+# each specimen's rubber differs from the material's law by its batch (standard deviations,
+# normal, truncated at 3 sigma; choices): the fit is told none of them. The creep's is the
+# fit's own stated uncertainty (simulator.fit_law.CREEP_FRACTION_SD): that part of the
+# coverage holds by construction; the Mullins softening and the play are fitted.
+RUBBER_SCATTER = {"mullins_max": 0.02, "play_kPa": 0.05, "creep_fraction": 0.005}
+# --shape-scatter: the law's shape differs too, by parameters the fit holds at the
+# material's values without an uncertainty (a model-form error, to see what it costs)
+SHAPE_SCATTER = {"mullins_width_kPa": 1.5, "creep_tau_s": 1.0, "cyclic_max": 0.01}
 ANGLE_NOISE_DEG = 0.1  # vision's scatter on a settled frame (a choice)
 CALIBRATOR_NOISE_KPA = 0.03  # one calibrator reading (VirtualRig's calibrator_noise_kPa)
 WINDOW_READINGS = 6  # readings in the settle window (0.3 s at 20 Hz)
@@ -50,27 +60,61 @@ def add_arguments(p) -> None:
         help="draw T, b, t and E (default: only the fitted fields; the rest nominal)",
     )
     p.add_argument(
+        "--rubber",
+        choices=("law", "elastic"),
+        default="law",
+        help="the fit's model: the elastic path through the rubber law, fitted to the whole "
+        "history (default), or the elastic model on the conditioned cycles",
+    )
+    p.add_argument(
+        "--shape-scatter",
+        action="store_true",
+        help="the specimens' rubber law differs in shape too (Mullins width, creep time, "
+        "cyclic softening), which the fit holds at the material's values: a model-form error",
+    )
+    p.add_argument(
         "--coarse",
         action="store_true",
         help="a coarse actuator (m 8, n 4) instead of the prototype: for tests, fast",
     )
 
 
-def virtual_ramp_steps(angle_at, plans, seed: int = 0) -> list[dict]:
+def specimen_rubber(seed: int, shape: bool = False):
+    """The study's specimen's rubber: the material's law with its batch's scatter (and with
+    shape, SHAPE_SCATTER's too, from a stream of its own)."""
+    import dataclasses
+
+    from rig.specimen import RubberParams
+
+    nominal = RubberParams()
+    moved = {}
+    for stream, scatter in ((7, RUBBER_SCATTER), (8, SHAPE_SCATTER if shape else {})):
+        rng = np.random.default_rng([seed, stream])  # its own: the design draw unchanged
+        for k, sd in scatter.items():
+            z = float(np.clip(rng.standard_normal(), -3.0, 3.0))
+            moved[k] = max(0.0, float(getattr(nominal, k)) + sd * z)
+    return dataclasses.replace(nominal, **moved)
+
+
+def virtual_ramp_steps(angle_at, plans, seed: int = 0, rubber=None) -> list[dict]:
     """steps.csv rows of plans [(phase, Plan), ...] run one after the other on a specimen
-    whose elastic angle is angle_at(kPa), through the rubber layer (simulated time)."""
+    whose elastic angle is angle_at(kPa), through the rubber layer (simulated time; rubber:
+    its RubberParams, default the material's)."""
     from rig.specimen import RubberLayer, RubberParams
 
     rng = np.random.default_rng(seed)
-    layer = RubberLayer(RubberParams())
+    layer = RubberLayer(rubber or RubberParams())
     p = 0.0
+    t = 0.0
     rows: list[dict] = []
     cycle0 = 0
     for phase, plan in plans:
         for s in plan.steps():
+            t_start = t
             for _ in range(int(round(STEP_S / DT_S))):
                 p += (s.setpoint_kPa - p) * (1.0 - math.exp(-DT_S / VALVE_TAU_S))
                 layer.step(p, DT_S)
+                t += DT_S
             readings = p + rng.normal(0.0, CALIBRATOR_NOISE_KPA, WINDOW_READINGS)
             rows.append(
                 {
@@ -84,6 +128,8 @@ def virtual_ramp_steps(angle_at, plans, seed: int = 0) -> list[dict]:
                     "angle_ok": True,
                     "settled": True,
                     "phase": phase,
+                    "t_start_s": round(t_start, 4),
+                    "t_end_s": round(t, 4),
                 }
             )
         cycle0 = rows[-1]["cycle"] + 1
@@ -97,7 +143,8 @@ def one_specimen(task: dict) -> dict:
     from rig.runs import RunWriter
     from rig.specimen import draw_specimen
     from simulator import Design, solve_path
-    from simulator.fit import DEFAULT_BOUNDS, fit_design
+    from simulator.fit import DEFAULT_BOUNDS
+    from simulator.fit_law import fit_specimen
 
     t0 = time.perf_counter()
     nominal = Design.from_dict(task["nominal"])
@@ -121,15 +168,20 @@ def one_specimen(task: dict) -> dict:
     if task["peak_kPa"] != ramp.peak_kPa:  # a shorter study (tests): 5 steps to the peak
         for plan in (pre, ramp):
             plan.peak_kPa, plan.step_kPa = task["peak_kPa"], task["peak_kPa"] / 5
-    rows = virtual_ramp_steps(angle_at, [("precondition", pre), ("test", ramp)], task["seed"])
+    rubber = specimen_rubber(task["seed"], task.get("shape", False))
+    plans = [("precondition", pre), ("test", ramp)]
+    rows = virtual_ramp_steps(angle_at, plans, task["seed"], rubber)
     with tempfile.TemporaryDirectory() as tmp:
         with RunWriter(tmp, "ramp", design=nominal.to_dict()) as w:
             for row in rows:
                 w.step(row)
-        obs, _, _ = observations_from_runs([w.path])
+        obs, _, _ = observations_from_runs([w.path], rubber_law=task["model"] == "law")
     bounds = {k: DEFAULT_BOUNDS[k] for k in names}
-    res = fit_design(nominal, obs, names, bounds, workers=1, max_evaluations=task["max_eval"])
+    res = fit_specimen(nominal, obs, names, bounds, workers=1, max_evaluations=task["max_eval"])
     out = {"seed": task["seed"], "took_s": 0.0, "params": {}, "no_interval": res.no_interval}
+    out["model"] = res.model
+    out["rubber_truth"] = {k: getattr(rubber, k) for k in {**RUBBER_SCATTER, **SHAPE_SCATTER}}
+    out["rubber_fit"] = {k: v["value"] for k, v in res.rubber.get("fitted", {}).items()}
     for k in names:
         fp = res.params[k]
         truth = float(getattr(specimen, k))
@@ -162,7 +214,9 @@ def coverage_study(
     seed: int = 0,
     all_fields: bool = False,
     coarse: bool = False,
-    max_evaluations: int = 12,
+    model: str = "law",
+    shape: bool = False,
+    max_evaluations: int = 20,
     peak_kPa: float = 25.0,
     progress=None,
 ) -> dict:
@@ -180,6 +234,8 @@ def coverage_study(
             "all_fields": all_fields,
             "max_eval": max_evaluations,
             "peak_kPa": peak_kPa,
+            "model": model,
+            "shape": shape,
         }
         for i in range(n)
     ]
@@ -221,6 +277,8 @@ def coverage_study(
         "drawn": "T_mm, b_mm, t_mm, E_MPa" if all_fields else ", ".join(params),
         "cycles": cycles,
         "rubber_layer": True,
+        "model": "elastic + rubber law" if model == "law" else "elastic",
+        "rubber_scatter_sd": {**RUBBER_SCATTER, **(SHAPE_SCATTER if shape else {})},
         "wall_s": round(time.perf_counter() - t0, 1),
         "workers": workers,
     }
@@ -284,6 +342,8 @@ def run(args) -> dict:
         seed=args.seed,
         all_fields=args.all_fields,
         coarse=args.coarse,
+        model=args.rubber,
+        shape=args.shape_scatter,
         progress=lambda m: print(f"fit-coverage: {m}", file=sys.stderr, flush=True),
     )
     if not args.json:

@@ -134,24 +134,28 @@ def fit_per_specimen(
     dask=None,
     fixture: str = "pinned",
     all_cycles: bool = False,
+    rubber_law: bool | None = None,
     progress=None,
     response=None,
 ) -> dict:
     """Fit each specimen's runs on their own; the population of the values (module doc)."""
     from rig.fit_runs import observations_from_runs
     from simulator import Design
-    from simulator.fit import FitError, fit_design
+    from simulator.fit import FitError
+    from simulator.fit_law import fit_specimen
 
     say = progress or (lambda m: None)
     specimens: dict = {}
     nominal = None
     for i, (sid, dirs) in enumerate(groups.items(), 1):
-        obs, run_design, notes = observations_from_runs(dirs, all_cycles=all_cycles)
+        obs, run_design, notes = observations_from_runs(
+            dirs, all_cycles=all_cycles, rubber_law=rubber_law
+        )
         design = base or (Design.from_dict(run_design) if run_design else Design())
         nominal = nominal or design
         say(f"specimen {i}/{len(groups)} {sid}: {len(dirs)} run(s), {len(obs)} points")
         try:
-            res = fit_design(
+            res = fit_specimen(
                 design,
                 obs,
                 names,

@@ -36,6 +36,8 @@ from rig.errors import BadInput
 
 # The tolerances belong to the design: the simulator owns them (simulator/tolerances.py,
 # also the prediction band's); re-exported here so the virtual rig draws from that table.
+# the rubber layer is the twin's and the fit's (simulator/rubber.py): one law, re-exported
+from simulator.rubber import RubberLayer, RubberParams, recovered_fraction  # noqa: F401
 from simulator.tolerances import (  # noqa: F401  (TOLERANCES, SIGMAS_IN_BAND re-exported)
     SIGMAS_IN_BAND,
     TOLERANCES,
@@ -44,115 +46,6 @@ from simulator.tolerances import (  # noqa: F401  (TOLERANCES, SIGMAS_IN_BAND re
 )
 
 DEFAULT_SEED = 0
-
-
-@dataclass(frozen=True)
-class RubberParams:
-    """The phenomenological rubber layer (choices, stated in every virtual manifest).
-
-    mullins_max: stiffness loss below the largest pressure seen so far, as p -> 0
-      (Ogden-Roxburgh-like: eta = 1 - mullins_max erf((p_max - p) / mullins_width_kPa)).
-      Filled rubbers lose 10-30 % on reloading after a first stretch; 10 % is taken here.
-    creep_fraction, creep_tau_s: one standard-linear-solid term; a held pressure bends the
-      specimen a further 6 % with a 4 s time constant.
-    play_kPa: half-width of a play operator on pressure: internal friction, a
-      rate-independent loop between the up and down branches.
-
-    cyclic_max, cyclic_rate: cyclic softening on top of the ideal Mullins curve (which meets
-      the first loading again at the previous maximum): each unloading from the top of the
-      loading history softens the specimen at that top a further cyclic_rate of what is left
-      of cyclic_max (4 %: 2.4 %, 3.4 %, 3.8 % ... after 1, 2, 3 cycles), so the peak angles
-      of successive cycles converge, as preconditioning relies on; it fades above the
-      previous maximum (virgin material there) over mullins_width_kPa.
-    recovery_tau_h, recovery_permanent: the memory between runs (rig.specimen.Memory): at
-      rest the Mullins memory recovers towards a permanent part, exponentially:
-      memory(rest) = recovery_permanent + (1 - recovery_permanent) exp(-rest / tau); 8 h
-      and 60 % are choices. Mullins (1948, J. Rubber Res. 17, 180) found the softening of
-      filled rubber recovers only in part at room temperature, over days (faster when
-      heated); the review of Diani, Fayolle and Gilormini (2009, Eur. Polym. J. 45,
-      601-612) keeps that picture: recovery is partial and slow, temperature speeds it.
-    """
-
-    mullins_max: float = 0.10
-    mullins_width_kPa: float = 8.0
-    creep_fraction: float = 0.06
-    creep_tau_s: float = 4.0
-    play_kPa: float = 0.25
-    cyclic_max: float = 0.04
-    cyclic_rate: float = 0.6
-    recovery_tau_h: float = 8.0
-    recovery_permanent: float = 0.6
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-
-class RubberLayer:
-    """Pressure in, the pressure the elastic specimen 'feels' out (state: history).
-
-    effective = creep(play(p)) / eta(play(p), p_max): the angle is the elastic solution at
-    the effective pressure. The blocking force takes the play only: a uniform softening of
-    a structure loaded by pressure scales its free deflection and its stiffness alike, so
-    the held-tip reaction stays, to first order, what the elastic solution says."""
-
-    TOP_BAND_KPA = 1.0  # within this of p_max the loading is "at the top"
-
-    def __init__(self, params: RubberParams | None = None, memory: Memory | None = None):
-        self.p = params or RubberParams()
-        self.memory = memory  # what the specimen brought from its earlier runs (or None)
-        self.p_max = memory.p_max_kPa if memory else 0.0  # the largest (play) pressure so far
-        self.cyclic = memory.cyclic if memory else 0.0  # cyclic softening at the top so far
-        self.cycles_at_top = 0
-        self._cyclic_top = self.p_max  # the cyclic softening holds up to this pressure
-        self._at_top = False
-        self._play = 0.0
-        self._creep = 0.0  # delayed part of the effective pressure, kPa
-
-    def step(self, kPa: float, dt: float) -> None:
-        h = self.p.play_kPa
-        x = max(0.0, float(kPa))
-        if x > self._play + h:
-            self._play = x - h
-        elif x < self._play - h:
-            self._play = max(0.0, x + h)
-        self.p_max = max(self.p_max, self._play)
-        if self.p_max > 0 and self._play >= self.p_max - self.TOP_BAND_KPA:
-            self._at_top = True
-        elif self._at_top and self._play < 0.5 * self.p_max:
-            # unloaded from the top: one more cycle of softening there
-            self._at_top = False
-            self.cycles_at_top += 1
-            self.cyclic += (self.p.cyclic_max - self.cyclic) * self.p.cyclic_rate
-            self._cyclic_top = self.p_max
-        if dt > 0 and self.p.creep_tau_s > 0:
-            target = self.p.creep_fraction * self._play
-            a = 1.0 - math.exp(-dt / self.p.creep_tau_s)
-            self._creep += (target - self._creep) * a
-
-    def mullins_eta(self) -> float:
-        if self.p_max <= 0:
-            return 1.0
-        gap = max(0.0, self.p_max - self._play)
-        eta = 1.0 - self.p.mullins_max * math.erf(gap / self.p.mullins_width_kPa)
-        # the cyclic softening holds up to the top it was made at; above it, virgin rubber
-        above = max(0.0, self._play - self._cyclic_top)
-        return eta * (1.0 - self.cyclic * math.exp(-above / self.p.mullins_width_kPa))
-
-    def angle_pressure(self) -> float:
-        """The pressure whose elastic angle is the specimen's angle now."""
-        return (self._play + self._creep) / self.mullins_eta()
-
-    def force_pressure(self) -> float:
-        return self._play
-
-    def state(self) -> dict:
-        return {
-            "p_max_kPa": round(self.p_max, 3),
-            "play_kPa": round(self._play, 3),
-            "creep_kPa": round(self._creep, 4),
-            "cyclic": round(self.cyclic, 5),
-            "cycles_at_top": self.cycles_at_top,
-        }
 
 
 @dataclass(frozen=True)
@@ -169,16 +62,6 @@ class Memory:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
-
-
-def recovered_fraction(rest_s: float | None, params: RubberParams | None = None) -> float:
-    """The part of the Mullins memory left after `rest_s` at rest (1.0 right after a load):
-    recovery_permanent + (1 - recovery_permanent) exp(-rest / recovery_tau_h)."""
-    p = params or RubberParams()
-    if rest_s is None or rest_s <= 0:
-        return 1.0
-    tau_s = p.recovery_tau_h * 3600.0
-    return p.recovery_permanent + (1.0 - p.recovery_permanent) * math.exp(-rest_s / tau_s)
 
 
 def memory_from_history(

@@ -94,6 +94,10 @@ class Observations:
     # angle points not fitted, other states of the same specimen (view "first loading",
     # "down branch"): (pressure_kPa, angle_deg, label, view); they set the discrepancy term
     reference: list[tuple[float, float, str, str]] = field(default_factory=list)
+    # the rubber-law fit (simulator.fit_law): a specimen's history, its steps in order
+    # (label, duration_s, reading_kPa), every step (fitted or not), with a
+    # simulator.rubber.Rest or Restart between runs; the law is driven through it
+    history: dict[str, list] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.angle) + len(self.force)
@@ -176,6 +180,8 @@ class FitResult:
     combinations: list[dict] = field(default_factory=list)  # correlated pairs
     reference: list[dict] = field(default_factory=list)  # the views' rows, not fitted
     status: int = 1  # scipy least_squares status (0: the cap, < 0: failed)
+    model: str = "elastic"  # or "elastic + rubber law" (simulator.fit_law)
+    rubber: dict = field(default_factory=dict)  # the law's fitted and fixed parameters
 
     def to_dict(self) -> dict:
         return {
@@ -208,6 +214,8 @@ class FitResult:
             "lack_of_fit": self.lack_of_fit,
             "combinations": self.combinations,
             "reference": self.reference,
+            "model": self.model,
+            "rubber": self.rubber,
             "design": self.design,
         }
 
@@ -286,9 +294,17 @@ def fit_design(
     by `fixture`); bounds default to
     DEFAULT_BOUNDS; x0 (default: base's values, clipped into the bounds) starts the fit.
     Pressures are screened first (screen_pressures): readings within the calibrator's noise
-    of zero are 0 kPa, truly negative ones are left out and named in result.warnings."""
+    of zero are 0 kPa, truly negative ones are left out and named in result.warnings.
+
+    Observations with a history (rig.fit_runs' rubber-law reading) are
+    simulator.fit_law's (fit_specimen dispatches); given here they are refused."""
     from scipy.optimize import least_squares
 
+    if obs.history:
+        raise FitError(
+            "these observations carry a history for the rubber law: fit them with "
+            "simulator.fit_law.fit_specimen (or fit_history)"
+        )
     names = list(names)
     bounds = {
         k: tuple(map(float, (bounds or {}).get(k, DEFAULT_BOUNDS.get(k, (0, 0))))) for k in names
@@ -387,7 +403,11 @@ def _summarise(
     measured=None,
     J_ref=None,
     stop: str | None = None,
+    extra_views: dict | None = None,
 ) -> FitResult:
+    """The FitResult at x: intervals, identifiability, lack of fit. extra_views: name ->
+    the full parameter vector an effect the fit does not estimate would move x to (a Type B
+    term of the discrepancy, simulator.fit_law's material parameters)."""
     r, model = _residuals(resp, obs)
     m, p = len(r), len(names)
     dof = m - p
@@ -407,6 +427,8 @@ def _summarise(
         per_group = fit_intervals.replicate_estimates(x, J, r, groups)
     if cov is not None and J_ref is not None and all(v is not None for v in ref_model):
         per_view = fit_intervals.view_estimates(x, J_ref, ref_r, [v for *_, v in obs.reference])
+    if cov is not None and extra_views:
+        per_view.update(extra_views)
     replicate = "cycle" if per_group else "step"
     params, corr = {}, {}
     for j, k in enumerate(names):

@@ -23,7 +23,7 @@ SCRIPTS = (
 )
 # band (the prediction band) runs the model; tolerances is the table it and the virtual rig
 # draw from, which no nominal solve reads
-SCRIPT_PREFIXES = ("reproduce", "identify", "sweep", "band", "tolerances", "fit_")
+SCRIPT_PREFIXES = ("reproduce", "identify", "sweep", "band", "tolerances", "fit_", "rubber")
 
 
 def is_core_file(name: str) -> bool:

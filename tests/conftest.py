@@ -61,6 +61,7 @@ LONG_FILES_FIRST = (
     "tests/soak/test_block_runs_a.py",
     "tests/soak/test_block_runs_b.py",
     "tests/test_sweep_reproduce.py",
+    "tests/test_fit_law.py",
     "tests/test_sim_mechanics.py",
     "tests/soak/test_stuck_valves.py",
     "tests/test_doctor.py",

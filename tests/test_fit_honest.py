@@ -178,8 +178,10 @@ def test_lack_of_fit_statistic_and_pattern():
 
 
 def test_runs_give_cycles_levels_and_reference_views(tmp_path):
-    """Conditioned cycles by default: precondition steps and a plain run's first cycle are
-    left out of the fit but kept as the first loading; down steps are the down branch."""
+    """The elastic reading (`--rubber elastic`; the default reads runs with precondition
+    steps through the rubber law, tests/test_fit_law.py): precondition steps and a plain
+    run's first cycle are left out of the fit but kept as the first loading; down steps are
+    the down branch."""
     from rig.commands.fit import observations_from_runs
     from rig.runs import RunWriter
 
@@ -202,7 +204,7 @@ def test_runs_give_cycles_levels_and_reference_views(tmp_path):
 
     pre = write([(0, "precondition"), (1, "precondition"), (2, "test"), (3, "test")])
     plain = write([(0, "test"), (1, "test")])
-    obs, _, notes = observations_from_runs([pre, plain])
+    obs, _, notes = observations_from_runs([pre, plain], rubber_law=False)
     # fitted: the test cycles 2, 3 of the first run, cycle 1 of the plain one; 3 up each
     assert len(obs.angle) == 9
     assert sorted(set(obs.group.values())) == sorted(

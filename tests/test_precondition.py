@@ -197,8 +197,15 @@ def test_statistics_leave_precondition_steps_out(pre_runs, tmp_path):
     from rig.commands.fit import observations_from_runs
 
     up_test = int(((st["phase"] == "test") & (st["direction"] == "up")).sum())
-    obs, _, notes = observations_from_runs([mixed])
+    obs, _, notes = observations_from_runs([mixed], rubber_law=False)  # the elastic reading
     assert len(obs.angle) == up_test and "precondition steps left out" in notes[-1]
+    # the default with precondition steps is the rubber-law reading: the whole history,
+    # every step with an angle fitted, each phase's cycle its own group
+    obs, _, notes = observations_from_runs([mixed])
+    (entries,) = obs.history.values()
+    assert len([e for e in entries if isinstance(e, tuple)]) == len(st)
+    assert len(obs.angle) == int(st["angle_ok"].astype(str).str.lower().isin(["1", "true"]).sum())
+    assert "through the rubber law" in notes[-1] and not obs.reference
     obs, _, _ = observations_from_runs([mixed], include_precondition=True)
     assert len(obs.angle) == int((st["direction"] == "up").sum())
     with pytest.raises(BadInput, match="precondition run is left out of fits"):

@@ -1,11 +1,15 @@
 """`softbend fit RUN...`: fit the simulator's uncertain Design fields to measured runs.
 
-From each run folder (rig.fit_runs.observations_from_runs): the loading steps of the
-conditioned cycles of a ramp (precondition steps, and the first cycle of a multi-cycle run
-without them, are left out unless --include-precondition / --all-cycles) give angle against
-calibrator pressure, each cycle a replicate; the first loading and the unloading steps are
-kept as reference views for the interval's discrepancy term; a block run's loading steps
-give the blocking force. Each step's calibrator_std_kPa sets its zero band
+By default (--rubber auto) runs that hold the specimen's first loading (a precondition run
+or precondition steps) are read as one history through the rubber law (simulator.fit_law:
+every step fitted, the Mullins softening and play with the design, the material's creep
+with its uncertainty). Otherwise, and with --rubber elastic, from each run folder
+(rig.fit_runs.observations_from_runs): the loading steps of the conditioned cycles of a
+ramp (precondition steps, and the first cycle of a multi-cycle run without them, are left
+out unless --include-precondition / --all-cycles) give angle against calibrator pressure,
+each cycle a replicate; the first loading and the unloading steps are kept as reference
+views for the interval's discrepancy term; a block run's loading steps give the blocking
+force. Each step's calibrator_std_kPa sets its zero band
 (simulator.fit.zero_band_kPa). The base design is the runs' own (their manifests must
 agree), or --design FILE. simulator.fit does the least squares and the intervals;
 --per-specimen fits each specimen on its own and the population (rig.fit_population).
@@ -20,16 +24,21 @@ from pathlib import Path
 
 from rig.fit_runs import observations_from_runs  # noqa: F401 - re-exported (tests, scripts)
 
+RUBBER_MODES = {"auto": None, "law": True, "elastic": False}  # observations_from_runs'
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "fit",
         help="fit the simulator's uncertain parameters to measured runs",
         description="Fit Design fields (default b_mm) to the runs' angle against calibrator "
-        "pressure on the loading branches, and to the blocking force of block runs, by "
-        "bounded nonlinear least squares on the FE model. Prints each value with its 95 % "
-        "interval (the cycle as the replicate, plus a discrepancy term from the first "
-        "loading and the unloading branch), the residuals per step, the correlations and "
+        "pressure, and to the blocking force of block runs, by bounded nonlinear least "
+        "squares on the FE model: with a precondition among the runs, their whole history "
+        "through the rubber law (Mullins softening and play fitted too); else the loading "
+        "branches of the conditioned cycles. Prints each value with its 95 % "
+        "interval (the cycle as the replicate, plus the material creep's share or a "
+        "discrepancy term from the first loading and the unloading branch), the residuals "
+        "per step, the correlations and "
         "the lack of fit; says why there is no interval (a cap, a bound, a pair the data "
         "cannot tell apart: then the combination that is identified).",
     )
@@ -52,6 +61,15 @@ def register(subparsers) -> None:
         "--campaign",
         metavar="NAME",
         help="with --per-specimen: the complete ramp/block runs of this campaign",
+    )
+    p.add_argument(
+        "--rubber",
+        choices=("auto", "law", "elastic"),
+        default="auto",
+        help="the model: 'law' fits each ramp run's whole history through the rubber law "
+        "(simulator.fit_law: Mullins softening and play fitted, the material's creep); "
+        "'elastic' the elastic model on the conditioned cycles; auto (default): law when "
+        "every ramp run has its precondition steps",
     )
     p.add_argument(
         "--all-cycles",
@@ -121,9 +139,9 @@ def run(args) -> int:
         FitError,
         check_setup,
         design_toml,
-        fit_design,
         screen_pressures,
     )
+    from simulator.fit_law import fit_specimen
 
     names = [s.strip() for s in args.params.split(",") if s.strip()]
     bounds = {
@@ -149,7 +167,10 @@ def run(args) -> int:
     if not args.runs:
         raise BadInput("give the run folder(s) to fit (or --per-specimen --specimen ID)")
     obs, run_design, notes = observations_from_runs(
-        args.runs, getattr(args, "include_precondition", False), args.all_cycles
+        args.runs,
+        getattr(args, "include_precondition", False),
+        args.all_cycles,
+        rubber_law=RUBBER_MODES[getattr(args, "rubber", "auto")],
     )
     try:
         if args.design:
@@ -170,7 +191,7 @@ def run(args) -> int:
     for w in warnings:
         print(f"softbend fit: warning: {w}", file=sys.stderr)
     try:
-        res = fit_design(
+        res = fit_specimen(
             base,
             obs,
             names,
@@ -239,6 +260,7 @@ def run_per_specimen(args, names, bounds) -> int:
         dask=args.dask,
         fixture=args.fixture,
         all_cycles=args.all_cycles,
+        rubber_law=RUBBER_MODES[getattr(args, "rubber", "auto")],
         progress=lambda m: print(f"softbend fit: {m}", file=sys.stderr, flush=True),
     )
     if args.json:
@@ -277,6 +299,14 @@ def print_population(doc: dict, names) -> None:
 
 
 def print_human(res) -> None:
+    if res.model != "elastic":
+        fixed = res.rubber.get("fixed", {})
+        creep = fixed.get("creep_fraction", {})
+        print(
+            f"model: {res.model} (simulator.fit_law): the elastic path at the rubber's "
+            f"effective pressure; creep fraction {creep.get('value', float('nan')):g} "
+            f"+/- {creep.get('u95') or 0:g} the material's"
+        )
     print(f"{'parameter':>10} {'value':>10} {'95 % interval':>24}  bounds")
     for k, v in res.params.items():
         ci = f"{v.ci95[0]:.5g} .. {v.ci95[1]:.5g}" if v.ci95 else "not identifiable"
@@ -290,6 +320,12 @@ def print_human(res) -> None:
                 f"{res.replicate}s + {v.discrepancy_half or 0:.3g} discrepancy"
                 + (f" (fitting instead: {shifts})" if shifts else "")
             )
+    for k, v in res.rubber.get("fitted", {}).items():
+        ci = f"{v['ci95'][0]:.4g} .. {v['ci95'][1]:.4g}" if v["ci95"] else "no interval"
+        print(
+            f"{'rubber':>10} {k} {v['value']:.4g} (95 % {ci})"
+            + (f": {v['why_not']}" if v["why_not"] else "")
+        )
     if res.no_interval:
         print(f"no interval: {res.no_interval}")
     for cb in res.combinations:
@@ -317,17 +353,23 @@ def print_human(res) -> None:
             )
         )
     width = max([len(r["label"]) for r in res.residuals] + [4])
+    law = any("effective_pressure_kPa" in r for r in res.residuals)
     print(
-        f"{'step':>{width}} {'quantity':>9} {'P kPa':>7} {'measured':>9} {'model':>9} "
-        f"{'residual':>9}"
+        f"{'step':>{width}} {'quantity':>9} {'P kPa':>7} "
+        + (f"{'P eff':>7} " if law else "")
+        + f"{'measured':>9} {'model':>9} {'residual':>9}"
     )
     for r in res.residuals:
         m = "-" if r["model"] is None else f"{r['model']:.3f}"
         e = "-" if r["residual"] is None else f"{r['residual']:+.3f}"
+        q = r.get("effective_pressure_kPa")
         print(
             f"{r['label']:>{width}} {r['quantity']:>9} {r['pressure_kPa']:7.2f} "
-            f"{r['measured']:9.3f} {m:>9} {e:>9}"
+            + ((f"{q:7.2f} " if q is not None else f"{'-':>7} ") if law else "")
+            + f"{r['measured']:9.3f} {m:>9} {e:>9}"
         )
+    if law:
+        print("P eff: the pressure the elastic specimen feels (the rubber law's), the model's")
     for w in res.warnings:
         print(f"left out: {w}")
     rms = [f"{res.rms_deg:.3f} deg" if res.rms_deg is not None else None]

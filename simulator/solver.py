@@ -20,6 +20,44 @@ from simulator import mechanics as mech
 from simulator.geometry import Model
 
 GROW_ITS = 4  # grow the load step after a step that converged within this many iterations
+# Newton's linear solve by GMRES on the last LU: the relative linear residual asked for (an
+# inexact Newton step; the nonlinear test is unchanged) and the products allowed before
+# a fresh factorisation is cheaper (a product is a gradient and a triangular solve, about
+# a tenth of an assembled tangent and its LU)
+KRYLOV_RTOL = 1e-2
+KRYLOV_MAXIT = 8
+
+
+def _gmres(matvec, precond, b: np.ndarray, rtol: float, maxit: int):
+    """Right-preconditioned GMRES from x = 0 (no restart): (x, products) with
+    |b - A x| <= rtol |b|, or (None, products) when maxit products do not get there.
+
+    Right preconditioning keeps the true residual (not the preconditioned one) the
+    measure; the small Hessenberg least-squares problem is solved afresh each step."""
+    beta = float(np.linalg.norm(b))
+    if beta == 0.0:
+        return np.zeros_like(b), 0
+    V = [b / beta]
+    Z = []
+    H = np.zeros((maxit + 1, maxit))
+    for j in range(maxit):
+        z = precond(V[j])
+        Z.append(z)
+        w = matvec(z)
+        for i in range(j + 1):  # modified Gram-Schmidt
+            H[i, j] = w @ V[i]
+            w = w - H[i, j] * V[i]
+        H[j + 1, j] = np.linalg.norm(w)
+        e = np.zeros(j + 2)
+        e[0] = beta
+        y = np.linalg.lstsq(H[: j + 2, : j + 1], e, rcond=None)[0]
+        res = np.linalg.norm(H[: j + 2, : j + 1] @ y - e)
+        if not np.isfinite(res):
+            return None, j + 1
+        if res <= rtol * beta or H[j + 1, j] <= 1e-14 * beta:
+            return np.column_stack(Z) @ y, j + 1
+        V.append(w / H[j + 1, j])
+    return None, maxit
 
 
 def factorize(K, perm: np.ndarray | None = None, permuted: bool = False):
@@ -154,6 +192,8 @@ class Problem:
         self.n_factorizations = 0
         self._perm = None  # the fill-reducing order of the tangent, found once (fixed pattern)
         self._perm_map = None  # (indptr, indices) of K, and P^T K P's data map, indices, indptr
+        self._lu = None  # the last factorised tangent: Newton's preconditioner (see newton)
+        self.n_krylov = 0  # GMRES products J v
 
     # ------------------------------------------------------------------ state
     def reference(self) -> State:
@@ -261,12 +301,32 @@ class Problem:
         T = sp.csr_matrix((vals, (rows, cols)), shape=(self.nfull, self.nred))
         return T, G
 
+    def _reduce(self, s: State, gfull: np.ndarray) -> np.ndarray:
+        """T^T gfull without building T (the gradient-only assembly, Newton's GMRES
+        products): the free DOFs' entries, the slaves' forces summed on the master's
+        translations and their moments about it (r x f, and the slaves' own spin
+        gradients) on its rotation."""
+        g = gfull[self.free]
+        m = self.model
+        if m.master is not None and len(m.slaves):
+            c, sl = m.master, m.slaves
+            f = gfull.reshape(-1, 6)[sl, :3]
+            ct = self.red_of[6 * c + np.arange(3)]
+            cr = self.red_of[6 * c + 3 + np.arange(3)]
+            held = ct >= 0
+            g[ct[held]] += f.sum(axis=0)[held]
+            if cr[0] >= 0:
+                rot = sl[self.has_rot[sl]]
+                mom = mech._cross(s.x[sl] - s.x[c], f).sum(axis=0)
+                g[cr] += mom + gfull.reshape(-1, 6)[rot, 3:].sum(axis=0)
+        return g
+
     def assemble(self, s: State, load: float, with_hessian: bool = True):
         gfull, Kfull = self._full(s, load, with_hessian)
+        if not with_hessian:
+            return self._reduce(s, gfull), None
         T, G = self._transform(s, gfull)
         g = T.T @ gfull
-        if not with_hessian:
-            return g, None
         K = (T.T @ Kfull @ T).tocsc()
         if G is not None:
             cr, Gm = G
@@ -353,14 +413,15 @@ class Problem:
     def newton(self, s: State, load: float, maxit: int = 25, rtol: float = 1e-6):
         """Returns (state, converged, iterations, message).
 
-        Full Newton with an energy line search; near convergence (the residual below 1 %
-        of the load and contracting fast) the last factorisation is reused (a modified
-        Newton iteration, gradient only), and dropped again as soon as it contracts
-        poorly."""
+        Newton with an energy line search. The step solves J d = -g, J the tangent at s,
+        by GMRES preconditioned with the last LU (kept across iterations and load steps;
+        products J v as forward differences of the gradient, a gradient each): a step
+        costs a few gradients instead of an assembled tangent and a factorisation. Only
+        when GMRES does not reach KRYLOV_RTOL within KRYLOV_MAXIT products (the old LU
+        no longer resembles the tangent) is the tangent assembled and factorised (a full
+        Newton step). The convergence test is the same gradient norm either way."""
         scale = None
-        lu = None
-        rn_prev = None
-        reuse_ok = True
+        fresh = False  # the kept LU is of this state's tangent (no GMRES needed)
         for it in range(1, maxit + 1):
             g, _ = self.assemble(s, load, with_hessian=False)
             if scale is None:
@@ -374,26 +435,29 @@ class Problem:
             if rn <= rtol * scale:
                 self.n_iterations += it - 1
                 return s, True, it - 1, "converged"
-            reuse = (
-                reuse_ok
-                and lu is not None
-                and rn_prev is not None
-                and rn < 0.25 * rn_prev
-                and rn < 1e-2 * scale
-            )
-            if not reuse:
+            d = None
+            if self._lu is not None and not fresh:
+                d, k = _gmres(
+                    lambda v, s=s, g=g: self._jac_vec(s, load, g, v),
+                    self._lu.solve,
+                    -g,
+                    KRYLOV_RTOL,
+                    KRYLOV_MAXIT,
+                )
+                self.n_krylov += k
+            fresh = False
+            if d is None:
                 g, K = self.assemble(s, load)
                 try:
-                    lu = self.factorize(K, s)
+                    self._lu = self.factorize(K, s)
                 except RuntimeError as exc:
+                    self._lu = None
                     return s, False, it, f"singular tangent ({exc})"
                 self.n_factorizations += 1
-            elif rn > 0.5 * rn_prev:
-                reuse_ok = False
-            d = -lu.solve(g)
+                d = -self._lu.solve(g)
             if not np.all(np.isfinite(d)):
+                self._lu = None
                 return s, False, it, "singular tangent"
-            rn_prev = rn
             # limit the step: translations to a quarter of the model size, spins to 0.5 rad
             dd = np.zeros(self.nfull)
             dd[self.free] = d
@@ -418,6 +482,17 @@ class Problem:
             s = t
         self.n_iterations += maxit
         return s, False, maxit, f"Newton did not converge in {maxit} iterations"
+
+    def _jac_vec(self, s: State, load: float, g: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """J v: the forward difference of the reduced gradient along the increment v
+        (spins applied as in `apply`); the step moves no DOF by more than 1e-6 (mm or
+        rad), about sqrt(machine epsilon) of the model's coordinates."""
+        vmax = float(np.max(np.abs(v)))
+        if vmax == 0.0:
+            return np.zeros_like(v)
+        h = 1e-6 / vmax
+        gh, _ = self.assemble(self.apply(s, v, h), load, with_hessian=False)
+        return (gh - g) / h
 
     def _length_scale(self) -> float:
         X = self.model.X

@@ -491,6 +491,17 @@ def worker_pool(workers: int):
     )
 
 
+def expected_cost(params: dict) -> float:
+    """A design's relative solve time, for the order of the work (not its results): the
+    DOFs grow with n, the Newton iterations as E falls (the Figure 6 sweep: n = 12 costs
+    about twice n = 8, E = 4 MPa about twice E = 10 MPa)."""
+    try:
+        n, E = float(params["n"]), float(params["E_MPa"])
+    except (KeyError, TypeError, ValueError):
+        return 0.0
+    return n * (1.0 + 8.0 / max(E, 1e-9))
+
+
 def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
     import concurrent.futures as cf
 
@@ -498,7 +509,9 @@ def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
     ex = worker_pool(nw)
     futures = {}
     try:
-        futures = {ex.submit(_task, p, pressures, solve, geo): p for p in todo}
+        # longest first, so that no slow design finishes last alone on one worker
+        order = sorted(todo, key=expected_cost, reverse=True)
+        futures = {ex.submit(_task, p, pressures, solve, geo): p for p in order}
         timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
         for fut in cf.as_completed(futures, timeout=timeout):
             record(futures[fut], fut.result())

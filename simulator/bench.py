@@ -9,8 +9,8 @@ peak RSS (and with --heap the peak Python heap of another run, tracemalloc); the
 processes, with its CPU time (workers and this process; per design; and divided by the
 workers, the wall time on that many idle cores) and the load average before and after, for
 a shared machine's wall time says more about the neighbours than about the sweep.
-Goals of the issue: path <= 2 s on one core, sweep <= 2 min with 2 workers, peak memory
-<= 1 GB. The goals are reported, never asserted.
+Goals of the issue: path <= 2 s on one core, sweep <= 40 s with 2 workers (issue 23; it
+was 2 min), peak memory <= 1 GB. The goals are reported, never asserted.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import time
 import tracemalloc
 
 GOAL_PATH_S = 2.0
-GOAL_SWEEP_S = 120.0
+GOAL_SWEEP_S = 40.0  # issue 23 (speed): the Figure 6 sweep on 2 workers
 GOAL_PEAK_MB = 1024.0
 PATH_PRESSURES_KPA = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
 

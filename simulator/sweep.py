@@ -509,8 +509,9 @@ def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
     ex = worker_pool(nw)
     futures = {}
     try:
-        # longest first, so that no slow design finishes last alone on one worker
-        order = sorted(todo, key=expected_cost, reverse=True)
+        # longest first, so that no slow design finishes last alone on one worker; under a
+        # time budget the given order (the most designs done, and a resume picks up the rest)
+        order = todo if deadline is not None else sorted(todo, key=expected_cost, reverse=True)
         futures = {ex.submit(_task, p, pressures, solve, geo): p for p in order}
         timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
         for fut in cf.as_completed(futures, timeout=timeout):

@@ -42,8 +42,11 @@ def runs_by_specimen(run_dirs) -> dict[str, list[Path]]:
     return out
 
 
-def runs_from_catalogue(data_dir, specimens=(), campaign: str | None = None) -> list[Path]:
-    """The complete ramp and block runs of the named specimens and/or campaign."""
+def runs_from_catalogue(
+    data_dir, specimens=(), campaign: str | None = None, with_precondition: bool = True
+) -> list[Path]:
+    """The complete ramp and block runs of the named specimens and/or campaign, and their
+    precondition runs (with_precondition: the first loading the rubber-law fit reads)."""
     from rig.catalogue import Catalogue
 
     cat = Catalogue(data_dir)
@@ -60,11 +63,12 @@ def runs_from_catalogue(data_dir, specimens=(), campaign: str | None = None) -> 
             raise BadInput(f"campaign {campaign!r} has no run in {data_dir}")
         rows += got
     seen, out = set(), []
+    kinds = ("ramp", "block", "precondition") if with_precondition else ("ramp", "block")
     for r in rows:
-        if r["kind"] in ("ramp", "block") and r["status"] == "complete" and r["path"] not in seen:
+        if r["kind"] in kinds and r["status"] == "complete" and r["path"] not in seen:
             seen.add(r["path"])
             out.append(Path(r["path"]))
-    if not out:
+    if not any(r["kind"] != "precondition" for r in rows if Path(r["path"]) in out):
         raise BadInput("no complete ramp or block run to fit among them")
     return out
 

@@ -239,7 +239,12 @@ def run_per_specimen(args, names, bounds) -> int:
     dirs = [Path(d) for d in args.runs]
     if args.specimen or args.campaign:
         specimens = [s.strip() for item in args.specimen for s in item.split(",") if s.strip()]
-        dirs += runs_from_catalogue(data_dir_from(args.data), specimens, args.campaign)
+        dirs += runs_from_catalogue(
+            data_dir_from(args.data),
+            specimens,
+            args.campaign,
+            with_precondition=getattr(args, "rubber", "auto") != "elastic",
+        )
     if not dirs:
         raise BadInput("--per-specimen: give run folders, --specimen ID or --campaign NAME")
     if args.include_precondition:

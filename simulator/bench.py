@@ -42,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--profile", action="store_true", help="add the top functions of one path (cProfile)"
     )
     parser.add_argument(
+        "--no-warm-start",
+        action="store_true",
+        help="solve every design of the sweep from 0 kPa (no warm start from its neighbour)",
+    )
+    parser.add_argument(
         "--heap", action="store_true", help="add the peak Python heap of one path (tracemalloc)"
     )
 
@@ -224,7 +229,7 @@ def _profile(solve, params, top=10) -> list[dict]:
     ]
 
 
-def bench_sweep(workers=2, out_dir=None, solve=None) -> dict:
+def bench_sweep(workers=2, out_dir=None, solve=None, warm_start=True) -> dict:
     from simulator.sweep import (
         FIG6_E_MPA,
         FIG6_N,
@@ -247,6 +252,7 @@ def bench_sweep(workers=2, out_dir=None, solve=None) -> dict:
             solve=solve,
             fresh=True,
             progress=sys.stderr.isatty(),
+            warm_start=warm_start,
         )
         rows = read_rows(s.csv_path)
         walls = sorted({(r["n"], r["E_MPa"]): float(r["wall_s"]) for r in rows}.values())
@@ -267,6 +273,12 @@ def bench_sweep(workers=2, out_dir=None, solve=None) -> dict:
         "sweep_cpu_s_per_design": round(cpu / n_run, 3),
         "sweep_wall_s_if_idle": round(cpu / max(workers, 1), 1),
         "sweep_newton_iterations": sum(its.values()),
+        # designs solved from their neighbour in E (sweep.py's warm start) and by the full
+        # continuation from 0 kPa (a chain's first design, or a warm start refused)
+        "sweep_warm_start": bool(warm_start and solve is None),
+        "sweep_designs_warm": sum(v == "warm" for v in s.starts.values()),
+        "sweep_designs_path": sum(v == "path" for v in s.starts.values()),
+        "sweep_path_designs": sorted(k for k, v in s.starts.items() if v == "path"),
         "load_average_before": [round(v, 2) for v in load_before],
         "load_average_after": [round(v, 2) for v in os.getloadavg()],
         "sweep_design_wall_s_median": round(walls[len(walls) // 2], 3) if walls else None,
@@ -296,7 +308,13 @@ def run(args) -> dict:
     )
     result.update(bench_path_one_thread())
     if not getattr(args, "quick", False):
-        result.update(bench_sweep(workers=getattr(args, "workers", 2), out_dir=args.out))
+        result.update(
+            bench_sweep(
+                workers=getattr(args, "workers", 2),
+                out_dir=args.out,
+                warm_start=not getattr(args, "no_warm_start", False),
+            )
+        )
     peak = max(result["process_peak_rss_MB"], result.get("sweep_worker_peak_rss_MB") or 0.0)
     result["peak_memory_MB"] = peak
     result["goals"] = {

@@ -120,6 +120,9 @@ def real_solve(params: dict, pressures_kPa: list[float]):
     return solve_path(Design(**params), pressures_kPa=list(pressures_kPa))
 
 
+_REAL_SOLVE = real_solve  # the warm start is the default solve's (not a stand-in's)
+
+
 def _get(obj, name, default=None):
     if isinstance(obj, dict):
         return obj.get(name, default)
@@ -144,8 +147,17 @@ def evaluate_design(
         error = None
     except Exception as exc:  # noqa: BLE001 - one failed design must not end the sweep
         res = None
-        error = f"error: {type(exc).__name__}: {exc}".replace("\n", " ")[:300]
-    wall = time.perf_counter() - t0
+        error = _error_text(exc)
+    return design_rows(params, targets, res, error, time.perf_counter() - t0, geo)
+
+
+def _error_text(exc: BaseException) -> str:
+    return f"error: {type(exc).__name__}: {exc}".replace("\n", " ")[:300]
+
+
+def design_rows(params: dict, targets: Sequence[float], res, error, wall: float, geo) -> list[dict]:
+    """One design's CSV rows (one per target pressure) from its PathResult-shaped `res`
+    (None with `error` when the solve raised)."""
     points = {}
     if res is not None:
         for pt in _get(res, "points", []) or []:
@@ -200,6 +212,279 @@ def _task(params, pressures_kPa, solve, geo):
 def _worker_init():
     # Ctrl-C goes to the whole process group: let only the parent handle it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# --------------------------------------------------------------------------- warm start
+#
+# Designs that share n share the mesh and differ only in the lattice's modulus: a chain of
+# them (one n, E in increasing order) is solved in one task, each design after the first
+# by Newton at each report pressure from its neighbour's converged state there (the
+# secant in E through the two before it as the predictor, and the neighbour's state alone
+# when that fails; the neighbour's LU as the preconditioner)
+# instead of a continuation from 0 kPa. A warm-started design is kept only when every
+# pressure converges within WARM_MAXIT iterations to the solver's normal tolerance, the
+# angle grows with the pressure and the tangent at the top pressure is positive definite
+# (the stable branch: no negative pivot of its LU); else, and whenever the neighbour did
+# not reach every pressure (a limit point, a failure) the design takes the full
+# continuation, `simulator.solve_path`'s own. Its iterations and wall time count the
+# warm attempt too.
+
+WARM_MAXIT = 10  # Newton iterations a warm-started pressure may take (a load step: 15)
+CHAINS_PER_WORKER = 6  # chains in the local pool: about this many per worker
+
+
+@dataclass
+class _Solved:
+    """A design solved in a chain, kept for its neighbour: its problem (LU, order) and
+    its converged states at the report pressures; None states when it did not reach them."""
+
+    E_MPa: float
+    problem: Any
+    states: dict | None
+
+
+def _problem_of(design):
+    from simulator.geometry import build_model
+    from simulator.path import DEFAULT_NSUB, DEFAULT_TUBE_NODES, _rings
+    from simulator.solver import Problem
+
+    model = build_model(design, nsub=DEFAULT_NSUB, tube_nodes=DEFAULT_TUBE_NODES)
+    model.info["rings"] = _rings(model, design)
+    return Problem(model)
+
+
+def _result(design, problem, states, iterations, t0, steps=0):
+    from simulator.path import PathResult, point_of
+
+    return PathResult(
+        design=design,
+        points=[point_of(problem, s, p) for p, s in states],
+        converged=True,
+        last_converged_kPa=float(states[-1][0]),
+        reason=None,
+        dofs=problem.nred,
+        wall_s=time.perf_counter() - t0,
+        newton_iterations=iterations,
+        steps=steps,
+    )
+
+
+def full_path(design, path: list[float]):
+    """`simulator.solve_path(design, path)` (the same continuation and volume control, the
+    same answer), also returning what a neighbour's warm start needs: (result, problem,
+    {pressure: State}), problem and states None unless every pressure was reached under
+    pressure control."""
+    from simulator.path import HANDOVER_FAILURES
+    from simulator.solver import continuation, pressure_targets
+
+    t0 = time.perf_counter()
+    targets = pressure_targets(path)
+    problem = _problem_of(design)
+    run = continuation(
+        problem,
+        targets,
+        dp0=min(5.0, max(targets[-1], 1e-9)),
+        unit=" kPa",
+        limit_check=False,
+        max_failures=HANDOVER_FAILURES,
+    )
+    if not run.converged:
+        return _traced(design, problem, run, targets, t0), None, None
+    res = _result(design, problem, run.states, run.iterations, t0, run.steps)
+    return res, problem, dict(run.states)
+
+
+def _traced(design, problem, run, targets, t0):
+    """What solve_path does where pressure control stopped: volume control (its code,
+    kept in step with it: tests/test_sweep_warm.py compares the two on a limit point)."""
+    from simulator.path import PathResult, point_of
+    from simulator.volume import trace_limit
+
+    states = list(run.states)
+    converged, reason, last = run.converged, run.reason, float(run.last_load)
+    iterations, steps = run.iterations, run.steps
+    limit_kPa, post = None, []
+    if run.last_state is not None:
+        todo = [t for t in targets if t > run.last_load]
+        tr = trace_limit(problem, run.last_state, run.last_load, run.prev, todo)
+        states += tr.reached
+        iterations += tr.iterations
+        steps += tr.steps
+        last = max(last, tr.highest_load)
+        if tr.converged:
+            converged, reason = True, None
+        elif tr.peak_load is not None:
+            limit_kPa = tr.peak_load
+            post = [point_of(problem, s, p) for p, s in tr.post]
+            end = f", followed to {tr.last_load:.4g} kPa" if post else ""
+            reason = (
+                f"limit point: maximum pressure {tr.peak_load:.4g} kPa (chamber volume "
+                f"{tr.peak_volume:.6g} mm3), passed under volume control{end}; no "
+                "equilibrium above it (a pressure-controlled chamber bursts or snaps there)"
+            )
+        else:
+            reason = (
+                f"no converged equilibrium beyond {last:.4g} kPa under pressure control "
+                f"({run.reason}), nor under volume control ({tr.message}); not a limit point"
+            )
+    return PathResult(
+        design=design,
+        points=[point_of(problem, s, p) for p, s in states],
+        converged=converged,
+        last_converged_kPa=last,
+        reason=reason,
+        dofs=problem.nred,
+        wall_s=time.perf_counter() - t0,
+        newton_iterations=iterations,
+        steps=steps,
+        limit_kPa=limit_kPa,
+        post_limit=post,
+    )
+
+
+def _positive_definite(problem, s, load) -> tuple[bool, Any]:
+    """Is the tangent at s positive definite (the branch stable)? The signs of the LU's
+    pivots are the inertia when SuperLU kept the diagonal pivots (symmetric mode), else
+    the lowest eigenvalue says. Also returns the LU (the next design's preconditioner)."""
+    import numpy as np
+
+    _, K = problem.assemble(s, load)
+    try:
+        lu = problem.factorize(K, s)
+    except RuntimeError:
+        return False, None
+    problem.n_factorizations += 1
+    inner = getattr(lu, "lu", lu)
+    perm_r, U = getattr(inner, "perm_r", None), getattr(inner, "U", None)
+    if perm_r is not None and U is not None and np.array_equal(perm_r, np.arange(len(perm_r))):
+        return bool(np.all(U.diagonal() > 0)), lu
+    lam = problem.lowest_eigenvalue(s, load)
+    return bool(np.isfinite(lam) and lam > 0), lu
+
+
+def warm_path(design, path: list[float], prev: _Solved, before: _Solved | None = None):
+    """Solve `design` at the pressures of `path` by Newton from the neighbour's states.
+
+    Returns (result, problem, states) when the warm start is accepted (see above), else
+    (None, None, iterations spent)."""
+    from simulator.solver import pressure_targets
+
+    t0 = time.perf_counter()
+    targets = [p for p in pressure_targets(path) if p > 0]
+    if prev.states is None or any(p not in prev.states for p in targets):
+        return None, None, 0
+    problem = _problem_of(design)
+    old = prev.problem
+    if old.nred == problem.nred and old._nnz == problem._nnz:  # the same mesh: share the
+        problem._perm, problem._perm_map = old._perm, old._perm_map  # order and the LU
+        problem._lu = old._lu
+    E = float(design.E_MPa)
+    scale = None
+    if before is not None and before.states is not None and before.E_MPa != prev.E_MPa:
+        scale = (E - prev.E_MPa) / (prev.E_MPa - before.E_MPa)
+    states, its = {}, 0
+    for p in reversed(targets):  # from the top: the kept LU is the neighbour's there
+        guesses = [prev.states[p]]
+        if scale is not None and p in before.states:  # the secant in E first, then without
+            inc = scale * problem.secant(before.states[p], prev.states[p])
+            guesses.insert(0, problem.apply(prev.states[p], inc))
+        for guess in guesses:
+            s, ok, k, _ = problem.newton(guess, p, maxit=WARM_MAXIT)
+            its += k
+            if ok:
+                break
+        if not ok:
+            return None, None, its
+        states[p] = s
+    angles = [float(states[p].R[problem.model.master][2, 2]) for p in targets]
+    if any(b >= a for a, b in zip(angles, angles[1:])):  # cos(angle) must fall with p
+        return None, None, its
+    stable, lu = _positive_definite(problem, states[targets[-1]], targets[-1])
+    if not stable:
+        return None, None, its
+    problem._lu = lu
+    ordered = [(0.0, problem.reference())] if 0.0 in pressure_targets(path) else []
+    ordered += [(p, states[p]) for p in targets]
+    res = _result(design, problem, ordered, its, t0)
+    return res, problem, dict(ordered)
+
+
+def chain_results(chain: Sequence[dict], pressures_kPa: Sequence[float], geo, warm=True):
+    """Solve a chain of designs (one n, E increasing), each warm-started from the one
+    before when it can; yields (params, rows, start) per design, start "warm" or "path"."""
+    from simulator import Design
+
+    targets = sorted({float(p) for p in pressures_kPa})
+    path = [0.0, *[p for p in targets if p > 0]]
+    prev = before = None
+    for params in chain:
+        t0 = time.perf_counter()
+        res, error, start, solved = None, None, "path", None
+        try:
+            design = Design(**params)
+            spent = 0
+            if warm and prev is not None:
+                res, problem, states = warm_path(design, path, prev, before)
+                if res is not None:
+                    start = "warm"
+                else:
+                    spent = states
+            if res is None:
+                res, problem, states = full_path(design, path)
+                res.newton_iterations += spent
+                res.wall_s = time.perf_counter() - t0
+            solved = _Solved(float(params["E_MPa"]), problem, states)
+        except Exception as exc:  # noqa: BLE001 - one failed design must not end the sweep
+            res, error = None, _error_text(exc)
+        rows = design_rows(params, targets, res, error, time.perf_counter() - t0, geo)
+        for r in rows:
+            r["start"] = start
+        if solved is not None and solved.states:
+            if prev is not None:
+                prev.problem = None  # two back: its states are the predictor, no more
+            before, prev = prev, solved
+        else:
+            before = prev = None
+        yield params, rows, start
+
+
+_QUEUE = None  # a chain worker's queue to the parent: one (params, rows) per design
+
+
+def _chain_task(chain, pressures_kPa, geo):
+    count = 0
+    for params, rows, _ in chain_results(chain, pressures_kPa, geo):
+        _QUEUE.put((params, rows))
+        count += 1
+    return count
+
+
+def _chain_worker_init(queue):
+    global _QUEUE
+    _worker_init()
+    _QUEUE = queue
+
+
+def make_chains(todo: Sequence[dict], tasks: int, given: bool = False) -> list[list[dict]]:
+    """The designs as chains: grouped by everything but E (the same mesh), E increasing,
+    each group cut into runs of about equal size so that there are about `tasks` chains;
+    the costliest chains first (`expected_cost`), or with `given` in the order of their
+    first design in `todo`."""
+    groups: dict = {}
+    for p in todo:
+        key = json.dumps({k: v for k, v in p.items() if k != "E_MPa"}, sort_keys=True, default=str)
+        groups.setdefault(key, []).append(p)
+    per = max(1, math.ceil(tasks / max(len(groups), 1)))
+    chains = []
+    for members in groups.values():
+        members = sorted(members, key=lambda p: float(p["E_MPa"]))
+        k = min(per, len(members))
+        size = math.ceil(len(members) / k)
+        chains += [members[i : i + size] for i in range(0, len(members), size)]
+    if given:
+        first = {id(p): i for i, p in enumerate(todo)}
+        return sorted(chains, key=lambda c: min(first[id(p)] for p in c))
+    return sorted(chains, key=lambda c: sum(expected_cost(p) for p in c), reverse=True)
 
 
 # --------------------------------------------------------------------------- the CSV
@@ -282,6 +567,7 @@ class SweepSummary:
     wall_s: float
     optimum: dict = field(default_factory=dict)
     designs_missing: int = 0
+    starts: dict = field(default_factory=dict)  # "n/E": "warm" | "path", designs run chained
 
     def to_dict(self) -> dict:
         return {
@@ -293,6 +579,8 @@ class SweepSummary:
             "designs_run": self.designs_run,
             "designs_skipped": self.designs_skipped,
             "designs_missing": self.designs_missing,
+            "designs_warm": sum(v == "warm" for v in self.starts.values()),
+            "starts": dict(self.starts),
             "wall_s": round(self.wall_s, 3),
             "optimum": self.optimum,
         }
@@ -326,6 +614,7 @@ def run_sweep(
     plots: bool = True,
     on_result: Callable[[dict, list[dict]], None] | None = None,
     time_budget_s: float | None = None,
+    warm_start: bool = True,
 ) -> SweepSummary:
     """Run every design in `params_list` over `pressures_kPa`; see the module docstring.
 
@@ -335,6 +624,11 @@ def run_sweep(
     on_result(params, rows) is called in this process after each design is written.
     time_budget_s: stop after this long (running designs are ended, pending ones dropped);
     the CSV keeps what finished, the summary counts the designs left out, a rerun resumes.
+    warm_start: with the default solve (`solve=None`) in local workers or this process,
+    solve the designs in chains of one n, each from its neighbour in E (see "warm start"
+    above; the same angles within the solver's tolerance); the rows given to on_result
+    then carry "start" ("warm" or "path"), and the summary's `starts` says it per design.
+    Ignored with a solve function or on Dask (one task per design, as before).
     """
     t0 = time.perf_counter()
     pressures = sorted({float(p) for p in pressures_kPa})
@@ -373,7 +667,11 @@ def run_sweep(
     appender = _CsvAppender(csv_path)
     bar = _progress_bar(len(params_list), skipped, progress)
 
+    starts: dict[str, str] = {}
+
     def record(params, rows):
+        if rows and "start" in rows[0]:
+            starts[f"{int(params['n'])}/{float(params['E_MPa']):g}"] = rows[0]["start"]
         rows = [r for r in rows if _row_key(r) not in done]  # resume: only what is missing
         appender.write(rows)
         done.update(_row_key(r) for r in rows)
@@ -390,7 +688,20 @@ def run_sweep(
                 nw = workers if workers is not None else (os.cpu_count() or 1)
                 if nw < 1:
                     raise SweepError(f"workers must be at least 1, got {nw}")
-                if nw == 1 or len(todo) == 1:
+                chained = warm_start and solve is None and real_solve is _REAL_SOLVE
+                given = deadline is not None  # a time budget keeps the given order
+                if chained and nw == 1:
+                    for chain in make_chains(todo, 1, given):
+                        if deadline is not None and time.monotonic() >= deadline:
+                            break
+                        for params, rows, _ in chain_results(chain, pressures, geo):
+                            record(params, rows)
+                            if deadline is not None and time.monotonic() >= deadline:
+                                break
+                elif chained:
+                    chains = make_chains(todo, CHAINS_PER_WORKER * nw, given)
+                    _run_chains(chains, pressures, geo, min(nw, len(chains)), record, deadline)
+                elif nw == 1 or len(todo) == 1:
                     for params in todo:
                         if deadline is not None and time.monotonic() >= deadline:
                             break
@@ -442,6 +753,7 @@ def run_sweep(
         wall_s=time.perf_counter() - t0,
         optimum=optimum,
         designs_missing=len(missing),
+        starts=starts,
     )
 
 
@@ -474,7 +786,7 @@ def _progress_bar(total, initial, enabled):
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def worker_pool(workers: int):
+def worker_pool(workers: int, queue=None):
     """A pool of `workers` spawned processes with one BLAS thread each that ignore Ctrl-C
     (the parent handles it). Used by the sweep and by simulator.fit.
 
@@ -486,6 +798,13 @@ def worker_pool(workers: int):
 
     for k in THREAD_VARS:
         os.environ.setdefault(k, "1")
+    if queue is not None:  # the sweep's chains: each worker reports per design on it
+        return cf.ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=_chain_worker_init,
+            initargs=(queue,),
+        )
     return cf.ProcessPoolExecutor(
         max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
     )
@@ -529,6 +848,55 @@ def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
             else:
                 os.environ[k] = v
     ex.shutdown(wait=True)
+
+
+def _run_chains(chains, pressures, geo, nw, record, deadline=None):
+    """The chains on `nw` local workers, the costliest first (the given order); each
+    design is recorded as it finishes (the workers report on a queue), so that a time
+    budget or Ctrl-C keeps every finished design."""
+    import multiprocessing as mp
+    import queue as queue_mod
+
+    saved = {k: os.environ.get(k) for k in THREAD_VARS}
+    q = mp.get_context("spawn").Queue()
+    ex = worker_pool(nw, queue=q)
+    futures = {}
+    try:
+        futures = {ex.submit(_chain_task, c, pressures, geo): c for c in chains}
+        left = sum(len(c) for c in chains)
+        pending = set(futures)
+        idle_since = None
+        while left > 0:
+            wait = 0.5
+            if deadline is not None:
+                wait = min(wait, deadline - time.monotonic())
+                if wait <= 0:  # the time budget: end the workers, keep what finished
+                    _stop_pool(ex, futures)
+                    return
+            try:
+                params, rows = q.get(timeout=wait)
+            except queue_mod.Empty:
+                for f in [f for f in pending if f.done()]:
+                    pending.discard(f)
+                    f.result()  # a worker's crash ends the sweep, as with one-design tasks
+                if not pending:  # every chain returned: its last reports are in flight
+                    idle_since = idle_since or time.monotonic()
+                    if time.monotonic() - idle_since > 30.0:
+                        raise SweepError("a worker's reports were lost") from None
+                continue
+            record(params, rows)
+            left -= 1
+    except BaseException:
+        _stop_pool(ex, futures)
+        raise
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    ex.shutdown(wait=True)
+    q.close()
 
 
 def _stop_pool(ex, futures) -> None:

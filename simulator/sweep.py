@@ -241,6 +241,8 @@ class _Solved:
     E_MPa: float
     problem: Any
     states: dict | None
+    lus: dict = field(default_factory=dict)  # pressure: the LU its Newton ended with there
+    design: Any = None
 
 
 def _problem_of(design):
@@ -251,6 +253,40 @@ def _problem_of(design):
     model = build_model(design, nsub=DEFAULT_NSUB, tube_nodes=DEFAULT_TUBE_NODES)
     model.info["rings"] = _rings(model, design)
     return Problem(model)
+
+
+def _problem_like(old, old_design, design):
+    """The Problem of `design` made from its neighbour's when the two differ only in
+    E_MPa (the same mesh): the model's section stiffnesses replaced (geometry.beam_section,
+    as build_model computes them), everything else shared; else a Problem built afresh.
+    tests/test_sweep_warm.py checks it against a fresh one (energy, gradient, tangent)."""
+    import copy
+    import dataclasses
+
+    import numpy as np
+
+    from simulator.geometry import beam_section
+
+    if old is None or old_design is None or old_design.replace(E_MPa=design.E_MPa) != design:
+        return _problem_of(design)
+    m = old.model
+    ne = len(m.beams)
+    EA, GJ, EIy, EIz = beam_section(design.E_MPa, design.nu, design.b_mm, design.t_mm)
+    model = dataclasses.replace(
+        m,
+        EA=np.full(ne, EA),
+        GJ=np.full(ne, GJ),
+        EIy=np.full(ne, EIy),
+        EIz=np.full(ne, EIz),
+        info=dict(m.info),
+    )
+    pb = copy.copy(old)
+    pb.model = model
+    pb.beam_p = {**old.beam_p, "EA": model.EA, "GJ": model.GJ, "EIy": model.EIy}
+    pb.beam_p["EIz"] = model.EIz
+    pb.n_iterations = pb.n_factorizations = pb.n_krylov = 0
+    pb.__dict__.pop("warm_lus", None)
+    return pb
 
 
 def _result(design, problem, states, iterations, t0, steps=0):
@@ -373,11 +409,12 @@ def warm_path(design, path: list[float], prev: _Solved, before: _Solved | None =
     targets = [p for p in pressure_targets(path) if p > 0]
     if prev.states is None or any(p not in prev.states for p in targets):
         return None, None, 0
-    problem = _problem_of(design)
     old = prev.problem
-    if old.nred == problem.nred and old._nnz == problem._nnz:  # the same mesh: share the
-        problem._perm, problem._perm_map = old._perm, old._perm_map  # order and the LU
-        problem._lu = old._lu
+    problem = _problem_like(old, prev.design, design)
+    if problem is not old and old.nred == problem.nred and old._nnz == problem._nnz:
+        problem._perm, problem._perm_map = old._perm, old._perm_map  # the same mesh: share
+        problem._lu = old._lu  # the order and the LU
+    lus = {}
     E = float(design.E_MPa)
     scale = None
     if before is not None and before.states is not None and before.E_MPa != prev.E_MPa:
@@ -388,6 +425,8 @@ def warm_path(design, path: list[float], prev: _Solved, before: _Solved | None =
         if scale is not None and p in before.states:  # the secant in E first, then without
             inc = scale * problem.secant(before.states[p], prev.states[p])
             guesses.insert(0, problem.apply(prev.states[p], inc))
+        if prev.lus.get(p) is not None and problem._perm is old._perm:
+            problem._lu = prev.lus[p]  # the neighbour's tangent at this pressure
         for guess in guesses:
             s, ok, k, _ = problem.newton(guess, p, maxit=WARM_MAXIT)
             its += k
@@ -395,14 +434,15 @@ def warm_path(design, path: list[float], prev: _Solved, before: _Solved | None =
                 break
         if not ok:
             return None, None, its
-        states[p] = s
+        states[p], lus[p] = s, problem._lu
     angles = [float(states[p].R[problem.model.master][2, 2]) for p in targets]
     if any(b >= a for a, b in zip(angles, angles[1:])):  # cos(angle) must fall with p
         return None, None, its
     stable, lu = _positive_definite(problem, states[targets[-1]], targets[-1])
     if not stable:
         return None, None, its
-    problem._lu = lu
+    problem._lu = lus[targets[-1]] = lu
+    problem.warm_lus = lus
     ordered = [(0.0, problem.reference())] if 0.0 in pressure_targets(path) else []
     ordered += [(p, states[p]) for p in targets]
     res = _result(design, problem, ordered, its, t0)
@@ -433,7 +473,10 @@ def chain_results(chain: Sequence[dict], pressures_kPa: Sequence[float], geo, wa
                 res, problem, states = full_path(design, path)
                 res.newton_iterations += spent
                 res.wall_s = time.perf_counter() - t0
-            solved = _Solved(float(params["E_MPa"]), problem, states)
+            solved = _Solved(float(params["E_MPa"]), problem, states, design=design)
+            if problem is not None:  # a full path's last LU is of its top pressure
+                top = max(states)
+                solved.lus = getattr(problem, "warm_lus", None) or {top: problem._lu}
         except Exception as exc:  # noqa: BLE001 - one failed design must not end the sweep
             res, error = None, _error_text(exc)
         rows = design_rows(params, targets, res, error, time.perf_counter() - t0, geo)
@@ -441,7 +484,7 @@ def chain_results(chain: Sequence[dict], pressures_kPa: Sequence[float], geo, wa
             r["start"] = start
         if solved is not None and solved.states:
             if prev is not None:
-                prev.problem = None  # two back: its states are the predictor, no more
+                prev.problem, prev.lus = None, {}  # two back: only its states (predictor)
             before, prev = prev, solved
         else:
             before = prev = None
@@ -467,24 +510,36 @@ def _chain_worker_init(queue):
 
 def make_chains(todo: Sequence[dict], tasks: int, given: bool = False) -> list[list[dict]]:
     """The designs as chains: grouped by everything but E (the same mesh), E increasing,
-    each group cut into runs of about equal size so that there are about `tasks` chains;
-    the costliest chains first (`expected_cost`), or with `given` in the order of their
-    first design in `todo`."""
+    each group cut into runs of about equal size so that there are about `tasks` chains.
+    Order (with `given`: that of their first design in `todo`): first the chains that
+    start at their group's softest design, whose full continuation is the longest task
+    (the only limit point of Figure 6, n = 6, E = 4 MPa, takes 10 s, a warm-started design
+    0.3-0.6 s), the smaller n (the larger cells, nearer a limit point) first; then the
+    others, the costliest first (`expected_cost`), so that the short ones end the sweep."""
     groups: dict = {}
     for p in todo:
         key = json.dumps({k: v for k, v in p.items() if k != "E_MPa"}, sort_keys=True, default=str)
         groups.setdefault(key, []).append(p)
     per = max(1, math.ceil(tasks / max(len(groups), 1)))
-    chains = []
+    chains, softest = [], []
     for members in groups.values():
         members = sorted(members, key=lambda p: float(p["E_MPa"]))
         k = min(per, len(members))
         size = math.ceil(len(members) / k)
-        chains += [members[i : i + size] for i in range(0, len(members), size)]
+        cut = [members[i : i + size] for i in range(0, len(members), size)]
+        chains += cut
+        softest.append(cut[0])
     if given:
         first = {id(p): i for i, p in enumerate(todo)}
         return sorted(chains, key=lambda c: min(first[id(p)] for p in c))
-    return sorted(chains, key=lambda c: sum(expected_cost(p) for p in c), reverse=True)
+    heads = {id(c[0]) for c in softest}
+
+    def order(c):
+        if id(c[0]) in heads:
+            return (0, float(c[0].get("n", 0)), 0.0)
+        return (1, 0.0, -sum(expected_cost(p) for p in c))
+
+    return sorted(chains, key=order)
 
 
 # --------------------------------------------------------------------------- the CSV

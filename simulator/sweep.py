@@ -464,7 +464,10 @@ def chain_results(chain: Sequence[dict], pressures_kPa: Sequence[float], geo, wa
             design = Design(**params)
             spent = 0
             if warm and prev is not None:
-                res, problem, states = warm_path(design, path, prev, before)
+                try:
+                    res, problem, states = warm_path(design, path, prev, before)
+                except Exception:  # noqa: BLE001 - in doubt: the full continuation
+                    res, states = None, 0
                 if res is not None:
                     start = "warm"
                 else:

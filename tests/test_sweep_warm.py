@@ -156,3 +156,14 @@ def test_chains_cover_every_design_once_grouped_by_n_with_E_increasing():
     assert (chains[0][0]["n"], chains[0][0]["E_MPa"]) == (6, 4.0)  # the limit point first
     given = sw.make_chains(params, 12, given=True)
     assert given[0][0] is params[0]
+
+
+def test_a_chained_sweep_under_a_time_budget_keeps_what_finished(tmp_path):
+    s, rows = _sweep(tmp_path, "b", warm=True, workers=2, time_budget_s=0.5)
+    finished = {(k[0], k[1]) for k in rows}
+    assert s.designs_missing == len(E_VALUES) - len(finished)
+    assert len(rows) == len(finished) * len(PRESSURES)  # whole designs only
+    s2, resumed = _sweep(tmp_path, "b", warm=True, workers=2)
+    assert s2.designs_skipped == len(finished) and s2.designs_missing == 0
+    _, whole = _sweep(tmp_path, "whole", warm=False)
+    _same_answers(whole, resumed)

@@ -52,6 +52,7 @@ from simulator.fit_model import (  # noqa: F401
     FitError,
     ResponseFn,
     _pkey,
+    bounded_least_squares,
     model_response,
     path_grid,
 )
@@ -298,8 +299,6 @@ def fit_design(
 
     Observations with a history (rig.fit_runs' rubber-law reading) are
     simulator.fit_law's (fit_specimen dispatches); given here they are refused."""
-    from scipy.optimize import least_squares
-
     if obs.history:
         raise FitError(
             "these observations carry a history for the rubber law: fit them with "
@@ -355,17 +354,7 @@ def fit_design(
             cols = [rows(g, obs)[0] for g in responses(pts)]
             return np.column_stack([(c - r0) / h[j] for j, c in enumerate(cols)])
 
-        sol = least_squares(
-            fun,
-            start,
-            jac=jac,
-            bounds=(lo, hi),
-            method="trf",
-            x_scale=hi - lo,
-            xtol=1e-6,
-            ftol=1e-8,
-            max_nfev=max_evaluations,
-        )
+        sol = bounded_least_squares(fun, jac, start, lo, hi, max_evaluations)
         x = sol.x
         J = jac(x)
         J_ref = jac(x, _reference_residuals) if obs.reference else None

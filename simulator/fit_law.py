@@ -49,7 +49,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simulator import fit_intervals
-from simulator.fit_model import PATH_GRID_KPA, Evaluator, FitError, _pkey, model_response
+from simulator.fit_model import (
+    PATH_GRID_KPA,
+    Evaluator,
+    FitError,
+    _pkey,
+    bounded_least_squares,
+    model_response,
+)
 from simulator.rubber import RubberParams, effective_pressures
 
 RUBBER_FITTED = ("mullins_max", "play_kPa")
@@ -114,8 +121,6 @@ def fit_history(
     """Fit `names` (Design fields) and the law's fitted parameters to the whole history in
     `obs` (Observations.history; obs.angle: every step with an angle, any phase or branch).
     Force points, if any, are the elastic model's at their measured pressure."""
-    from scipy.optimize import least_squares
-
     from simulator.fit import (
         DEFAULT_BOUNDS,
         FAILED_RESIDUAL,
@@ -222,17 +227,7 @@ def fit_history(
             cols += [residuals(base_resp, theta_of(pt))[0] for pt in pts[ne:]]
             return np.column_stack([(c - r0) / h[j] for j, c in enumerate(cols)])
 
-        sol = least_squares(
-            fun,
-            start,
-            jac=jac,
-            bounds=(lo, hi),
-            method="trf",
-            x_scale=hi - lo,
-            xtol=1e-6,
-            ftol=1e-8,
-            max_nfev=max_evaluations,
-        )
+        sol = bounded_least_squares(fun, jac, start, lo, hi, max_evaluations)
         x = sol.x
         J = jac(x)
         resp = responses([x])[0]

@@ -77,6 +77,24 @@ def path_grid(pressures_kPa: Sequence[float]) -> list[float]:
 ResponseFn = Callable[[dict, Sequence[float], Sequence[float]], dict]
 
 
+def bounded_least_squares(fun, jac, start, lo, hi, max_evaluations: int):
+    """The fits' minimiser: scipy's trust region reflective least squares inside [lo, hi],
+    scaled by the bounds' widths, stopping at max_evaluations (simulator.fit, fit_law)."""
+    from scipy.optimize import least_squares
+
+    return least_squares(
+        fun,
+        start,
+        jac=jac,
+        bounds=(lo, hi),
+        method="trf",
+        x_scale=hi - lo,
+        xtol=1e-6,
+        ftol=1e-8,
+        max_nfev=max_evaluations,
+    )
+
+
 class Evaluator:
     """Solves several designs at once: in this process (workers=1), in spawned worker
     processes with one BLAS thread each (as the sweep's), or on a Dask scheduler."""

@@ -138,6 +138,28 @@ def solve_path(
     model = build_model(design, nsub=nsub, tube_nodes=tube_nodes)
     model.info["rings"] = _rings(model, design)
     problem = Problem(model)
+    mesh = {"nsub": nsub, "tube_nodes": tube_nodes}
+    res, _ = follow_path(
+        problem, design, targets, progress, trace_limit=trace_limit, t0=t0, mesh=mesh
+    )
+    return res
+
+
+def follow_path(
+    problem: Problem,
+    design: Design,
+    targets: list[float],
+    progress: Callable[[float, float], None] | None = None,
+    *,
+    trace_limit: bool = True,
+    t0: float | None = None,
+    mesh: dict | None = None,
+) -> tuple[PathResult, dict | None]:
+    """solve_path on a Problem already built (the sweep's warm start shares one along a
+    chain of designs): (the PathResult, {pressure: State} of the targets when pressure
+    control reached every one, else None). targets: pressure_targets' sorted pressures."""
+    t0 = time.perf_counter() if t0 is None else t0
+    model = problem.model
 
     def cb(load, s):
         if progress is not None:
@@ -181,7 +203,7 @@ def solve_path(
                 f"({run.reason}), nor under volume control ({tr.message}); not a limit point"
             )
     points = [point_of(problem, s, p) for p, s in states]
-    return PathResult(
+    res = PathResult(
         design=design,
         points=points,
         converged=converged,
@@ -192,8 +214,9 @@ def solve_path(
         newton_iterations=iterations,
         steps=steps,
         mesh={
-            "nsub": nsub,
-            "tube_nodes": tube_nodes,
+            "nsub": DEFAULT_NSUB,
+            "tube_nodes": DEFAULT_TUBE_NODES,
+            **(mesh or {}),
             "nodes": model.n_nodes,
             "beam_elements": len(model.beams),
             "triangles": len(model.tris),
@@ -203,3 +226,4 @@ def solve_path(
         limit_kPa=limit_kPa,
         post_limit=post,
     )
+    return res, (dict(run.states) if run.converged else None)

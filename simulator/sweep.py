@@ -306,76 +306,16 @@ def _result(design, problem, states, iterations, t0, steps=0):
 
 
 def full_path(design, path: list[float]):
-    """`simulator.solve_path(design, path)` (the same continuation and volume control, the
-    same answer), also returning what a neighbour's warm start needs: (result, problem,
-    {pressure: State}), problem and states None unless every pressure was reached under
-    pressure control."""
-    from simulator.path import HANDOVER_FAILURES
-    from simulator.solver import continuation, pressure_targets
+    """`simulator.solve_path(design, path)` (its continuation and volume control:
+    simulator.path.follow_path), also returning what a neighbour's warm start needs:
+    (result, problem, {pressure: State}), problem and states None unless every pressure was
+    reached under pressure control."""
+    from simulator.path import follow_path
+    from simulator.solver import pressure_targets
 
-    t0 = time.perf_counter()
-    targets = pressure_targets(path)
     problem = _problem_of(design)
-    run = continuation(
-        problem,
-        targets,
-        dp0=min(5.0, max(targets[-1], 1e-9)),
-        unit=" kPa",
-        limit_check=False,
-        max_failures=HANDOVER_FAILURES,
-    )
-    if not run.converged:
-        return _traced(design, problem, run, targets, t0), None, None
-    res = _result(design, problem, run.states, run.iterations, t0, run.steps)
-    return res, problem, dict(run.states)
-
-
-def _traced(design, problem, run, targets, t0):
-    """What solve_path does where pressure control stopped: volume control (its code,
-    kept in step with it: tests/test_sweep_warm.py compares the two on a limit point)."""
-    from simulator.path import PathResult, point_of
-    from simulator.volume import trace_limit
-
-    states = list(run.states)
-    converged, reason, last = run.converged, run.reason, float(run.last_load)
-    iterations, steps = run.iterations, run.steps
-    limit_kPa, post = None, []
-    if run.last_state is not None:
-        todo = [t for t in targets if t > run.last_load]
-        tr = trace_limit(problem, run.last_state, run.last_load, run.prev, todo)
-        states += tr.reached
-        iterations += tr.iterations
-        steps += tr.steps
-        last = max(last, tr.highest_load)
-        if tr.converged:
-            converged, reason = True, None
-        elif tr.peak_load is not None:
-            limit_kPa = tr.peak_load
-            post = [point_of(problem, s, p) for p, s in tr.post]
-            end = f", followed to {tr.last_load:.4g} kPa" if post else ""
-            reason = (
-                f"limit point: maximum pressure {tr.peak_load:.4g} kPa (chamber volume "
-                f"{tr.peak_volume:.6g} mm3), passed under volume control{end}; no "
-                "equilibrium above it (a pressure-controlled chamber bursts or snaps there)"
-            )
-        else:
-            reason = (
-                f"no converged equilibrium beyond {last:.4g} kPa under pressure control "
-                f"({run.reason}), nor under volume control ({tr.message}); not a limit point"
-            )
-    return PathResult(
-        design=design,
-        points=[point_of(problem, s, p) for p, s in states],
-        converged=converged,
-        last_converged_kPa=last,
-        reason=reason,
-        dofs=problem.nred,
-        wall_s=time.perf_counter() - t0,
-        newton_iterations=iterations,
-        steps=steps,
-        limit_kPa=limit_kPa,
-        post_limit=post,
-    )
+    res, states = follow_path(problem, design, pressure_targets(path))
+    return res, (problem if states is not None else None), states
 
 
 def _positive_definite(problem, s, load) -> tuple[bool, Any]:
@@ -900,11 +840,7 @@ def _run_local(todo, pressures, solve, geo, nw, record, deadline=None):
         _stop_pool(ex, futures)
         raise
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        _restore_env(saved)
     ex.shutdown(wait=True)
 
 
@@ -948,13 +884,18 @@ def _run_chains(chains, pressures, geo, nw, record, deadline=None):
         _stop_pool(ex, futures)
         raise
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        _restore_env(saved)
     ex.shutdown(wait=True)
     q.close()
+
+
+def _restore_env(saved: dict) -> None:
+    """The thread variables as they were before the pool was made (None: unset)."""
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 def _stop_pool(ex, futures) -> None:

@@ -1,5 +1,11 @@
 """Parameter sweeps over designs (the paper's Figure 6): n x E x pressures.
 
+(About 940 lines, over the 700 limit since the warm start came in this session: the chains
+share the CSV writer, the time budget, the worker pool and the rows with the one-design
+tasks. The split that is next: the rows and the pool into sweep_rows.py / sweep_pool.py,
+then the warm start (the "warm start" section) into sweep_warm.py above them; moving the
+warm start alone would make an import circle with the rows it writes.)
+
     from simulator.sweep import run_sweep, grid_params
     summary = run_sweep(grid_params(n_values=range(6, 13), E_values=range(4, 21)),
                         pressures_kPa=[5, 15, 30], out_dir="out", workers=2)

@@ -14,23 +14,11 @@ import math
 import numpy as np
 import pytest
 
+# the closed-form stand-in of the FE path the fit tests share
+from test_fit_honest import TRUE_B, curve, stand_in  # noqa: E402
+
 from simulator import Design
 from simulator.fit_law import fit_specimen
-
-TRUE_B = 1.45
-
-
-def curve(b: float, p: float) -> float:
-    """The stand-in path: a beam-width-dependent slope with a little convexity (deg)."""
-    return 1.3 * (2.0 - b) ** 1.5 * p * (1 + 0.02 * p)
-
-
-def stand_in(design, angle_kPa, force_kPa):
-    return {
-        "angle_deg": {round(p, 6): curve(design["b_mm"], p) for p in angle_kPa},
-        "force_N": {},
-        "error": None,
-    }
 
 
 def virtual_run(tmp_path, seed: int, b: float = TRUE_B, cycles: int = 3):
